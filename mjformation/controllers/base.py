@@ -166,6 +166,14 @@ class Command:
     info: SolveInfo = field(default_factory=SolveInfo)
 
 
+class ParamError(ValueError):
+    """A bad controller parameter: ``field`` names it, the loader adds the file and key path."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(message)
+
+
 class Controller(ABC):
     """Base class: subclasses set ``name``, ``command_kind``, ``Params`` and implement
     :meth:`reset` and :meth:`__call__`.

@@ -65,7 +65,9 @@ class InitialConfig:
     ``circle`` (evenly on a circle of ``radius`` around ``center``), ``slots`` (on the
     formation's slots at t = 0 plus ``center`` offset), ``random`` (uniform in the box
     [``low``, ``high``) per component, drawn from the run seed, re-drawn until agents do not
-    overlap unless ``allow_overlap``). velocities: (N, d) or empty for zero.
+    overlap unless ``allow_overlap``, which only the linear plant accepts; with
+    ``random_velocities`` the velocities are drawn from the same box, as the thesis' LQR start
+    ``rand(20, 1)`` does). velocities: (N, d) or empty for zero.
     """
 
     kind: str = "slots"
@@ -75,6 +77,7 @@ class InitialConfig:
     radius: float = 1.0
     low: float = 0.0
     high: float = 1.0
+    random_velocities: bool = False
     allow_overlap: bool = False
 
 

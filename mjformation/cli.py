@@ -1,0 +1,211 @@
+"""Command line: ``mjformation run | check | list | compare | sweep | campaign``.
+
+Bad input is a one-line message and exit code 2 (a traceback only with ``--debug``); a run
+that fails mid-way keeps its outputs, says what happened and exits 1 (130 on Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+from mjformation.errors import MjformationError, PhysicsError, RenderError, ScenarioError
+
+EXIT_BAD_INPUT = 2
+EXIT_RUN_FAILED = 1
+EXIT_INTERRUPTED = 130
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", help="scenario file (or the name of a built-in scenario)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. --set sim.steps=50 (repeatable)")
+    p.add_argument("--controller", help="controller name (default: the scenario's)")
+    p.add_argument("--plant", choices=("mujoco", "linear"), help="plant (default: the "
+                   "scenario's)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mjformation", description="Multi-agent formation "
+                                     "control with obstacle avoidance in MuJoCo.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run one scenario: metrics, plots and an MP4")
+    _scenario_args(p)
+    p.add_argument("--out", help="run folder (default runs/<scenario>-<controller>-<plant>)")
+    p.add_argument("--no-video", action="store_true", help="skip the video")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_common(p)
+
+    p = sub.add_parser("check", help="validate a scenario file without running it")
+    _scenario_args(p)
+    _add_common(p)
+
+    p = sub.add_parser("list", help="built-in scenarios and controllers")
+    _add_common(p)
+
+    for extra in _EXTRA_COMMANDS:
+        extra(sub)
+    return parser
+
+
+def _overrides(args) -> list[str]:
+    out = list(args.overrides)
+    if getattr(args, "controller", None):
+        out.append(f"controller={args.controller}")
+    if getattr(args, "plant", None):
+        out.append(f"sim.plant={args.plant}")
+    return out
+
+
+def _load(args):
+    from mjformation.scenario.load import load_scenario
+
+    return load_scenario(args.file, _overrides(args))
+
+
+def cmd_check(args) -> int:
+    sc = _load(args)
+    print(f"ok: {sc.source}: scenario {sc.name!r}, {sc.agents.count} agents in {sc.agents.dim}-D, "
+          f"{len(sc.obstacles)} obstacles, {sc.sim.steps} steps of {sc.sim.control_period} s "
+          f"({sc.sim.substeps} physics substeps), controller {sc.controller}, plant "
+          f"{sc.sim.plant}")
+    return 0
+
+
+def cmd_list(args) -> int:
+    from mjformation.controllers import CONTROLLERS, DESCRIPTIONS
+    from mjformation.scenario.load import builtin_scenarios, read_yaml
+
+    print("scenarios (scenes/):")
+    for path in builtin_scenarios():
+        try:
+            desc = str(read_yaml(path).get("description", "")).strip().splitlines()
+        except ScenarioError:
+            desc = ["(invalid)"]
+        print(f"  {path.stem:<28} {desc[0] if desc else ''}")
+    print("controllers:")
+    for name in CONTROLLERS:
+        print(f"  {name:<28} {DESCRIPTIONS.get(name, '')}")
+    return 0
+
+
+def summary_table(metrics: dict) -> str:
+    """A short human summary of a metrics dict."""
+    fe = metrics["formation_error"]
+    ct = metrics["controller_time"]
+    clr = metrics["min_obstacle_clearance"]
+    gap = metrics["min_agent_distance"]
+    rows = [
+        ("steps", f"{metrics['steps']} ({metrics['termination']})"),
+        ("formation error mean/final", f"{fe['mean']:.4g} / {fe['final']:.4g}"),
+        ("energy", f"{metrics['energy']:.4g}"),
+        ("distance (thesis)", f"{metrics['distance']:.4g}"),
+        ("min obstacle clearance", "no obstacles" if clr is None else f"{clr:.4g}"),
+        ("min agent distance", "-" if gap is None else f"{gap:.4g}"),
+        ("contacts agent-obstacle/agent", f"{metrics['contacts']['agent_obstacle']} / "
+                                           f"{metrics['contacts']['agent_agent']}"),
+        ("controller time median/p95", f"{ct['median_s'] * 1e3:.3g} ms / "
+                                       f"{ct['p95_s'] * 1e3:.3g} ms"),
+        ("solver fallbacks/relaxed", f"{metrics['solver']['fallbacks']} / "
+                                     f"{metrics['solver']['relaxed']}"),
+        ("wall time", f"{metrics['wall_time_s']:.3g} s (real-time factor "
+                      f"{metrics['real_time_factor'] or 0:.3g})"),
+    ]
+    for key in ("hinf_index", "rho_min"):
+        if key in metrics and isinstance(metrics[key], (int, float)):
+            rows.append((key, f"{metrics[key]:.4g}"))
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def cmd_run(args) -> int:
+    from mjformation.sim.loop import run
+
+    sc = _load(args)
+    want_video = sc.render.enabled and not args.no_video
+    if want_video:
+        from mjformation.render.gl import check_gl
+
+        check_gl()  # a RenderError here stops before any work, with the fix
+    out = Path(args.out) if args.out else Path("runs") / \
+        f"{sc.name}-{args.controller or sc.controller}-{sc.sim.plant}"
+    t0 = time.perf_counter()
+    try:
+        result = run(sc, out_dir=out, video=want_video, progress=not args.quiet,
+                     plots=not args.no_plots)
+    except PhysicsError as exc:
+        print(f"mjformation: physics error: {exc}; partial outputs kept in {out}/",
+              file=sys.stderr)
+        return EXIT_RUN_FAILED
+    except KeyboardInterrupt:
+        print(f"mjformation: interrupted; partial outputs kept in {out}/", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    m = result.metrics
+    print(f"{sc.name} [{m['controller']}, {m['plant']}] -> {out}/ "
+          f"({time.perf_counter() - t0:.1f} s)")
+    print(summary_table(m))
+    video = m.get("video", {})
+    if "error" in video:
+        print(f"mjformation: video not written: {video['error']}", file=sys.stderr)
+    if m["termination"] != "completed":
+        print(f"mjformation: run stopped early: {m['message']}; partial outputs kept",
+              file=sys.stderr)
+        return EXIT_RUN_FAILED
+    return 0
+
+
+COMMANDS: dict[str, Callable] = {"run": cmd_run, "check": cmd_check, "list": cmd_list}
+# Sub-commands registered by other modules: (add_parser(sub) -> None); handlers in COMMANDS.
+_EXTRA_COMMANDS: list[Callable] = []
+
+
+def _register_extras() -> None:
+    try:
+        from mjformation.campaign import cli as campaign_cli
+    except ImportError:
+        return
+    _EXTRA_COMMANDS.extend(campaign_cli.PARSERS)
+    COMMANDS.update(campaign_cli.COMMANDS)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    _register_extras()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = getattr(args, "debug", False)
+    try:
+        return COMMANDS[args.command](args)
+    except ScenarioError as exc:
+        if debug:
+            raise
+        print(f"mjformation: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except RenderError as exc:
+        if debug:
+            raise
+        print(f"mjformation: render error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except MjformationError as exc:
+        if debug:
+            raise
+        print(f"mjformation: error: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    except KeyboardInterrupt:
+        print("mjformation: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

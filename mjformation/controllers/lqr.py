@@ -1,0 +1,108 @@
+"""Per-agent discrete LQR tracking the formation slots.
+
+For each agent, with x = [p; v] (2d,), reference r = [p_slot; v_slot] and the exact discrete
+double integrator (A, B) at the control period:
+
+    u = a_ff - K (x - r),   K = (R + B' P B)^-1 B' P A,
+    P = A' P A - A' P B (R + B' P B)^-1 B' P A + Q   (the DARE, solved once per run),
+
+which minimises sum_k (x_k - r)' Q (x_k - r) + u_k' R u_k for a constant reference, the
+optimal cost from x0 being x0' P x0 (checked in the tests). Q = q I, R = r I. The command is
+clipped to |u| <= max_input (a saturated step says so in SolveInfo.message).
+
+The ``thesis`` option reproduces the thesis exactly: its plant A = [[1, 1], [0, 1]],
+B = [[0], [1]] per axis (the linear plant integrates that model), weights 1000 and 1, the
+thesis' per-step velocity reference (see docs/thesis.md on the time base), no feed-forward and
+no clipping.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from mjformation.controllers.base import (
+    ACCELERATION,
+    ANALYTIC,
+    AgentModel,
+    Command,
+    Controller,
+    ControlSetup,
+    Observation,
+    ParamError,
+    SolveInfo,
+)
+
+THESIS_A_AXIS = np.array([[1.0, 1.0], [0.0, 1.0]])
+THESIS_B_AXIS = np.array([[0.0], [1.0]])
+
+
+def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray,
+                                                                             np.ndarray]:
+    """Discrete LQR: (K (m, n), P (n, n)) with u = -K x and optimal cost x0' P x0."""
+    P = solve_discrete_are(A, B, Q, R)
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return K, P
+
+
+@dataclass(frozen=True)
+class LqrParams:
+    """q: state weight (Q = q I) [-]; r: input weight (R = r I) [-]; feedforward: add the
+    reference acceleration; thesis: reproduce the thesis' LQR (plant, weights, time base)."""
+
+    q: float = 10.0
+    r: float = 1.0
+    feedforward: bool = True
+    thesis: bool = False
+
+
+class LqrController(Controller):
+    name = "lqr"
+    command_kind = ACCELERATION
+    dynamics = ("double_integrator",)
+    Params = LqrParams
+
+    def validate_params(self) -> None:
+        if self.params.q <= 0:
+            raise ParamError("q", "must be positive")
+        if self.params.r <= 0:
+            raise ParamError("r", "must be positive")
+
+    def linear_model(self, model: AgentModel) -> AgentModel:
+        if self.params.thesis:
+            return model.with_axis_model(THESIS_A_AXIS, THESIS_B_AXIS)
+        return model
+
+    def reset(self, setup: ControlSetup) -> None:
+        model = self.linear_model(setup.model)
+        self.model = model
+        q, r = (1000.0, 1.0) if self.params.thesis else (self.params.q, self.params.r)
+        A, B = model.agent_matrices
+        self.K, self.P = dlqr(A, B, q * np.eye(A.shape[0]), r * np.eye(B.shape[1]))
+        self.A, self.B = A, B
+        self.dim = model.dim
+        # Thesis: the reference velocity is its per-step v (time-base mismatch reproduced).
+        self.velocity_scale = setup.time_unit if self.params.thesis else 1.0
+
+    def closed_loop_spectral_radius(self) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(self.A - self.B @ self.K))))
+
+    def __call__(self, obs: Observation) -> Command:
+        t0 = time.perf_counter()
+        ref = obs.reference
+        err = np.concatenate([obs.positions - ref.positions,
+                              obs.velocities - ref.velocities * self.velocity_scale], axis=1)
+        u = -err @ self.K.T  # (N, d): K acts on [p; v] stacked per agent
+        if self.params.feedforward and not self.params.thesis:
+            u = u + ref.accelerations
+        violation = 0.0
+        if not self.params.thesis:
+            clipped = np.clip(u, -self.model.max_input, self.model.max_input)
+            violation = float(np.max(np.abs(u - clipped))) if u.size else 0.0
+            u = clipped
+        return Command(u=u, kind=ACCELERATION,
+                       info=SolveInfo(status=ANALYTIC, solve_time=time.perf_counter() - t0,
+                                      message="saturated" if violation > 0 else ""))

@@ -1,0 +1,255 @@
+"""Reference motion of the formation centre, and the slots that ride on it.
+
+Time: the reference is defined in reference time ``tau = t / time_unit`` (t in seconds). The
+thesis trajectories are sequences indexed by thesis step ``s = 1, 2, ...`` with
+``c[1] = start`` and ``c[s+1] = c[s] + v[s]``; reference time tau = s - 1, and between integer
+tau the centre moves linearly with velocity v[floor(tau) + 1] per unit of tau (so the samples
+at integer tau are exactly the thesis' c[s]). Past ``length`` steps the last velocity is held
+(the thesis' ``p += v`` extension).
+
+Slots: slot k sits at ``c(tau) + offsets[k]``; agent i holds slot ``perm[(i + shift(tau)) % N]``
+where ``perm`` is the assignment at t = 0 (identity for ``index``) and ``shift`` is the thesis'
+shifting-wave slot shift. Velocities in a :class:`RefSample` are true time derivatives in
+[units/s] (= dc/dtau / time_unit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from mjformation.controllers.base import RefSample
+from mjformation.errors import ScenarioError
+from mjformation.formation.shapes import nearest_assignment, offsets
+
+# Per kind: allowed params and their defaults. Vectors default to the scene dimension.
+REFERENCE_PARAMS: dict[str, dict[str, Any]] = {
+    "straight": {"start": None, "velocity": None, "length": 200},
+    "wave": {"start": None, "forward": 0.2, "amplitude": 0.6, "half_period": 20.0,
+             "length": 200},
+    "shifting_wave": {"start": None, "forward": 0.2, "amplitudes": [0.6, 0.4, 0.6, 0.4, 0.6],
+                      "block": 40, "shift_blocks": [[1, 39, 1], [40, 79, 0], [80, 119, 1],
+                                                    [120, 159, 0], [160, 100000, 1]],
+                      "length": 200},
+    "waypoints": {"points": None, "speed": 0.2, "loop": False},
+    "helix": {"start": None, "radius": 5.0, "pitch": 4.0, "period": 100.0, "forward": 0.0},
+    "static": {"position": None},
+}
+
+
+class StepSequence:
+    """c(tau) from a per-step velocity table v[s], s = 1..S (row s-1 of ``v``), held past S."""
+
+    def __init__(self, start: np.ndarray, v: np.ndarray):
+        self.v = np.asarray(v, float)  # (S, d)
+        self.start = np.asarray(start, float)
+        self.c = np.vstack([self.start, self.start + np.cumsum(self.v, axis=0)])  # c at tau=0..S
+
+    def __call__(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        k = int(np.floor(tau + 1e-9))
+        k = max(k, 0)
+        s = len(self.v)
+        if k < s:
+            return self.c[k] + (tau - k) * self.v[k], self.v[k].copy()
+        return self.c[s] + (tau - s) * self.v[-1], self.v[-1].copy()
+
+
+@dataclass(frozen=True)
+class CentrePath:
+    """c(tau) -> (position (d,), dc/dtau (d,), d2c/dtau2 (d,))."""
+
+    func: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _vec(value: Any, dim: int, default: float = 0.0) -> np.ndarray:
+    if value is None:
+        return np.full(dim, default)
+    arr = np.zeros(dim)
+    v = np.asarray(value, float).ravel()
+    arr[: min(dim, len(v))] = v[:dim]
+    return arr
+
+
+def _planar(dim: int, x: float, y: float) -> np.ndarray:
+    out = np.zeros(dim)
+    out[0], out[1] = x, y
+    return out
+
+
+def thesis_wave_velocity(forward: float, amplitudes: np.ndarray, half_period: float,
+                         length: int, dim: int) -> np.ndarray:
+    """(length, d) thesis velocities v[s] = (forward, A[s] sin(s pi / half_period))."""
+    s = np.arange(1, length + 1)
+    v = np.zeros((length, dim))
+    v[:, 0] = forward
+    v[:, 1] = amplitudes * np.sin(s * np.pi / half_period)
+    return v
+
+
+def make_centre_path(kind: str, p: Mapping[str, Any], dim: int) -> CentrePath:
+    """The centre path c(tau) of reference ``kind`` with params ``p`` (already defaulted)."""
+    start = _vec(p.get("start"), dim)
+    if kind in ("straight", "wave", "shifting_wave"):
+        n = int(p["length"])
+        if kind == "straight":
+            vel = _vec(p["velocity"], dim) if p["velocity"] is not None else _planar(dim, .2, .2)
+            table = np.tile(vel, (n, 1))
+        elif kind == "wave":
+            table = thesis_wave_velocity(p["forward"], np.full(n, p["amplitude"]),
+                                         p["half_period"], n, dim)
+        else:
+            amps = np.asarray(p["amplitudes"], float)
+            block = int(p["block"])
+            s = np.arange(1, n + 1)
+            a = amps[np.minimum((s - 1) // block, len(amps) - 1)]
+            table = thesis_wave_velocity(p["forward"], a, 20.0, n, dim)
+        seq = StepSequence(start, table)
+
+        def step_func(tau: float):
+            pos, vel = seq(tau)
+            return pos, vel, np.zeros(dim)
+
+        return CentrePath(step_func)
+    if kind == "waypoints":
+        pts = np.asarray(p["points"], float)
+        if p.get("loop"):
+            pts = np.vstack([pts, pts[:1]])
+        seg = np.diff(pts, axis=0)
+        seg_len = np.linalg.norm(seg, axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        speed = float(p["speed"])
+        total = cum[-1]
+
+        def wp_func(tau: float):
+            s = speed * tau
+            if p.get("loop") and total > 0:
+                s = s % total
+            if s >= total:  # hold the last waypoint
+                return pts[-1].copy(), np.zeros(dim), np.zeros(dim)
+            i = int(np.searchsorted(cum, s, side="right") - 1)
+            i = min(max(i, 0), len(seg) - 1)
+            u = seg[i] / max(seg_len[i], 1e-12)
+            return pts[i] + (s - cum[i]) * u, speed * u, np.zeros(dim)
+
+        return CentrePath(wp_func)
+    if kind == "helix":
+        r, pitch, period, fwd = (float(p[k]) for k in ("radius", "pitch", "period", "forward"))
+        w = 2.0 * np.pi / period
+
+        def helix_func(tau: float):
+            pos = start + np.array([r * np.cos(w * tau) - r + fwd * tau, r * np.sin(w * tau),
+                                    pitch * tau / period])[:dim]
+            vel = np.array([-r * w * np.sin(w * tau) + fwd, r * w * np.cos(w * tau),
+                            pitch / period])[:dim]
+            acc = np.array([-r * w * w * np.cos(w * tau), -r * w * w * np.sin(w * tau), 0.0])[:dim]
+            return pos, vel, acc
+
+        return CentrePath(helix_func)
+    if kind == "static":
+        pos = _vec(p.get("position"), dim)
+        return CentrePath(lambda tau: (pos.copy(), np.zeros(dim), np.zeros(dim)))
+    raise ValueError(f"unknown reference kind {kind!r}")
+
+
+def slot_shift_function(kind: str, p: Mapping[str, Any]) -> Callable[[float], int]:
+    """shift(tau): the slot index shift of the thesis' shifting wave (0 for other kinds)."""
+    if kind != "shifting_wave":
+        return lambda tau: 0
+    blocks = [(int(a), int(b), int(s)) for a, b, s in p["shift_blocks"]]
+
+    def shift(tau: float) -> int:
+        step = int(np.floor(tau + 1e-9)) + 1  # thesis step s = tau + 1
+        for a, b, s in blocks:
+            if a <= step <= b:
+                return s
+        return 0
+
+    return shift
+
+
+def defaulted_params(kind: str, raw: Mapping[str, Any], dim: int, file: str | None = None,
+                     key: str = "reference") -> dict[str, Any]:
+    """The reference params with defaults filled in; unknown keys are a ScenarioError."""
+    if kind not in REFERENCE_PARAMS:
+        raise ScenarioError(f"unknown reference kind; choose one of {sorted(REFERENCE_PARAMS)}",
+                            file, f"{key}.kind", kind)
+    allowed = REFERENCE_PARAMS[kind]
+    out = dict(allowed)
+    for k, v in raw.items():
+        if k not in allowed:
+            raise ScenarioError(f"unknown key for reference kind {kind!r}; allowed: "
+                                f"{sorted(allowed)}", file, f"{key}.{k}", v)
+        out[k] = v
+    if kind == "waypoints":
+        pts = out["points"]
+        try:
+            arr = np.asarray(pts, float)
+        except (TypeError, ValueError):
+            raise ScenarioError("waypoints need a list of points", file, f"{key}.points", pts)
+        if arr.ndim != 2 or arr.shape[0] < 2 or arr.shape[1] != dim:
+            raise ScenarioError(f"waypoints need at least 2 points of dimension {dim}", file,
+                                f"{key}.points", pts)
+        if not np.all(np.isfinite(arr)):
+            raise ScenarioError("waypoints must be finite", file, f"{key}.points", pts)
+    for k in ("length", "block", "period", "half_period", "speed"):
+        if k in out and out[k] is not None:
+            v = out[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) \
+                    or v <= 0:
+                raise ScenarioError("must be a positive number", file, f"{key}.{k}", v)
+    return out
+
+
+class Reference:
+    """Slots over time: ``sample(t) -> RefSample`` for the (N, d) formation.
+
+    Args:
+        path: the centre path c(tau); time_unit: seconds per unit of tau;
+        slot_offsets: (N, d) offsets of slot k from the centre; shift: tau -> slot shift;
+        perm: (N,) base assignment (agent i holds slot perm[i] when the shift is 0).
+    """
+
+    def __init__(self, path: CentrePath, time_unit: float, slot_offsets: np.ndarray,
+                 shift: Callable[[float], int], perm: np.ndarray | None = None):
+        self.path = path
+        self.time_unit = float(time_unit)
+        self.slot_offsets = np.asarray(slot_offsets, float)
+        self.n = len(self.slot_offsets)
+        self.shift = shift
+        self.perm = np.arange(self.n) if perm is None else np.asarray(perm, int)
+
+    def agent_offsets(self, tau: float) -> np.ndarray:
+        """(N, d) offset of the slot each agent holds at reference time tau."""
+        idx = self.perm[(np.arange(self.n) + self.shift(tau)) % self.n]
+        return self.slot_offsets[idx]
+
+    def sample(self, t: float) -> RefSample:
+        tau = t / self.time_unit
+        c, dc, ddc = self.path.func(tau)
+        offs = self.agent_offsets(tau)
+        vel_c = dc / self.time_unit
+        acc_c = ddc / self.time_unit**2
+        return RefSample(positions=c[None, :] + offs,
+                         velocities=np.tile(vel_c, (self.n, 1)),
+                         accelerations=np.tile(acc_c, (self.n, 1)),
+                         centre=c, centre_velocity=vel_c, offsets=offs)
+
+    def at_step(self, k: int, dt: float) -> RefSample:
+        return self.sample(k * dt)
+
+
+def make_reference(scenario, initial_positions: np.ndarray | None = None) -> Reference:
+    """The scenario's reference. ``initial_positions`` (N, d) are needed for ``nearest``."""
+    dim, n = scenario.agents.dim, scenario.agents.count
+    params = defaulted_params(scenario.reference.kind, scenario.reference.params, dim,
+                              scenario.source)
+    path = make_centre_path(scenario.reference.kind, params, dim)
+    slot_offsets = offsets(scenario.formation, n, dim)
+    perm = None
+    if scenario.formation.assignment == "nearest" and initial_positions is not None:
+        c0 = path.func(0.0)[0]
+        perm = nearest_assignment(np.asarray(initial_positions), c0 + slot_offsets)
+    return Reference(path, scenario.reference.time_unit, slot_offsets,
+                     slot_shift_function(scenario.reference.kind, params), perm)

@@ -1,0 +1,90 @@
+"""Sphere (3-D) / disc (2-D) obstacle.
+
+    phi(p) = |p - c| - r,   grad phi = (p - c) / |p - c|,   q(p) = c + r grad phi
+
+In a 2-D scene the disc is the xy cross-section of a vertical cylinder of ``height``, which is
+what the scene builder places (see :func:`mjformation.geometry.mjcf.mjcf_geom_spec`).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from mjformation.geometry import _quadrature as quad
+from mjformation.geometry._frames import as_points, as_vector, positive, unit_rows
+from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
+from mjformation.geometry.base import BoundarySamples
+
+
+def ball_distance(center: np.ndarray, radius: float, p: np.ndarray) -> np.ndarray:
+    """(M,) signed distance |p - c| - r of points p (M, d) to a ball (d = 2 or 3)."""
+    return np.linalg.norm(p - center, axis=1) - radius
+
+
+def ball_gradient(center: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(M, d) unit (p - c) / |p - c|; at the centre itself (undefined) the first axis."""
+    fallback = np.zeros(p.shape[1])
+    fallback[0] = 1.0
+    return unit_rows(p - center, fallback)[0]
+
+
+def ball_samples(center: np.ndarray, radius: float, n_points: int) -> BoundarySamples:
+    """Fibonacci lattice on the sphere (3-D) or n equal arcs of the circle (2-D)."""
+    if len(center) == 3:
+        return quad.samples(quad.sphere_rule(center, radius, max(n_points, 1)))
+    n = max(n_points, 3)
+    return quad.samples(quad.arc_rule(center, radius, 0.0, 2.0 * np.pi,
+                                      2.0 * np.pi * radius / n, minimum=3))
+
+
+class Sphere(Shape):
+    """A ball of ``radius`` [units] around ``center`` (d,).
+
+    height [units]: only for d = 2, the height of the vertical cylinder that stands for the
+    disc in the MuJoCo scene.
+    """
+
+    kind = "sphere"
+
+    def __init__(self, name: str, center: Sequence[float] | np.ndarray, radius: float,
+                 margin: float = 0.0, velocity: Sequence[float] | np.ndarray | None = None,
+                 height: float = DEFAULT_HEIGHT):
+        center = np.asarray(center, dtype=float).reshape(-1)
+        super().__init__(name, len(center), margin, velocity)
+        self._center = as_vector(center, self.dim, "center")
+        self.radius = self._check_radius(radius)
+        self.height = positive(height, "height")
+
+    @staticmethod
+    def _check_radius(radius: float) -> float:
+        return positive(radius, "radius")
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        return ball_distance(self._center, self.radius, as_points(p, self.dim))
+
+    def gradient(self, p: np.ndarray) -> np.ndarray:
+        return ball_gradient(self._center, as_points(p, self.dim))
+
+    def nearest_point(self, p: np.ndarray) -> np.ndarray:
+        return self._center + self.radius * self.gradient(p)
+
+    def boundary_samples(self, n_points: int) -> BoundarySamples:
+        return ball_samples(self._center, self.radius, n_points)
+
+    @property
+    def area(self) -> float:
+        """Exact surface area 4 pi r^2 (3-D) or perimeter 2 pi r (2-D)."""
+        return 4.0 * np.pi * self.radius**2 if self.dim == 3 else 2.0 * np.pi * self.radius
+
+    @property
+    def center(self) -> np.ndarray:
+        return self._center
+
+    @property
+    def bounding_radius(self) -> float:
+        return self.radius
+
+    def _shift(self, offset: np.ndarray) -> None:
+        self._center = self._frozen(self._center + offset)

@@ -1,0 +1,139 @@
+"""Run metrics, as written to ``metrics.json``.
+
+Thesis definitions (one stacked norm over all agents, positions only; T control steps):
+    formation error  e_k = || stack_i (p_i,k - r_i,k) ||_2, k = 0..T; ``mean`` over k = 0..T-1
+                     (the thesis averages the error seen at each of its steps), ``final`` = e_T;
+    energy           sum_{k<T} || stack_i u_i,k ||_2  (not squared) [input units * steps];
+    distance         sum_{k<T} || stack_i (p_i,k+1 - p_i,k) ||_2  ("units travelled");
+    path_length      per agent, sum_k || p_i,k+1 - p_i,k ||_2 (what a reader usually means).
+Safety: min_obstacle_clearance = min over k, i, obstacles of signed surface distance minus the
+agent radius (negative = penetration); min_agent_distance = min over k, i < j of
+||p_i - p_j|| - 2 radius. Contacts: number of control steps in which any physics substep had
+a MuJoCo contact of that kind.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from mjformation.controllers.base import FALLBACK, RELAXED
+from mjformation.sim.log import Trajectory
+
+
+def formation_error_series(traj: Trajectory) -> np.ndarray:
+    """(T+1,) e_k = || stacked position error ||_2."""
+    err = traj.positions - traj.ref_positions
+    return np.sqrt((err**2).sum(axis=(1, 2)))
+
+
+def energy_series(traj: Trajectory) -> np.ndarray:
+    """(T,) ||u_k||_2 over the stacked input."""
+    return np.sqrt((traj.commands**2).sum(axis=(1, 2)))
+
+
+def distance_series(traj: Trajectory) -> np.ndarray:
+    """(T,) || stacked (p_k+1 - p_k) ||_2."""
+    return np.sqrt((np.diff(traj.positions, axis=0) ** 2).sum(axis=(1, 2)))
+
+
+def path_lengths(traj: Trajectory) -> np.ndarray:
+    """(N,) per-agent path length."""
+    return np.linalg.norm(np.diff(traj.positions, axis=0), axis=2).sum(axis=0)
+
+
+def obstacle_clearance_series(traj: Trajectory, obstacles: Sequence, radius: float,
+                              velocities: Sequence[np.ndarray] | None = None) -> np.ndarray:
+    """(T+1,) min over agents and obstacles of the surface-to-surface distance.
+
+    ``velocities`` (one (d,) per obstacle) moves obstacles with time; +inf without obstacles.
+    """
+    T1, N, d = traj.positions.shape
+    if not obstacles:
+        return np.full(T1, np.inf)
+    pts = traj.positions.reshape(-1, d)
+    out = np.full(T1 * N, np.inf)
+    for l, ob in enumerate(obstacles):
+        vel = None if velocities is None else velocities[l]
+        if vel is not None and np.any(vel):
+            sd = np.empty(T1 * N)
+            for k in range(T1):
+                moved = ob.translated(vel * traj.t[k])
+                sd[k * N:(k + 1) * N] = moved.signed_distance(traj.positions[k])
+        else:
+            sd = ob.signed_distance(pts)
+        out = np.minimum(out, sd)
+    return (out - radius).reshape(T1, N).min(axis=1)
+
+
+def agent_distance_series(traj: Trajectory, radius: float) -> np.ndarray:
+    """(T+1,) min over pairs of ||p_i - p_j|| - 2 radius (+inf for one agent)."""
+    N = traj.n_agents
+    if N < 2:
+        return np.full(len(traj.t), np.inf)
+    iu = np.triu_indices(N, 1)
+    diff = traj.positions[:, :, None, :] - traj.positions[:, None, :, :]
+    dist = np.linalg.norm(diff, axis=-1)[:, iu[0], iu[1]]
+    return dist.min(axis=1) - 2.0 * radius
+
+
+def _finite(x: float) -> float | None:
+    """JSON has no inf: report an absent quantity (no obstacles) as null."""
+    return float(x) if np.isfinite(x) else None
+
+
+def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
+                    scenario: str = "", controller: str = "", plant: str = "",
+                    wall_time: float = 0.0, obstacle_velocities=None) -> dict[str, Any]:
+    """All metrics of a run (see the module docstring); keys are a stable interface."""
+    T = traj.steps
+    e = formation_error_series(traj)
+    ctime = traj.controller_time
+    clearance = obstacle_clearance_series(traj, obstacles, radius, obstacle_velocities)
+    agent_gap = agent_distance_series(traj, radius)
+    status, counts = np.unique(traj.status, return_counts=True)
+    sim_time = T * traj.dt
+    pct = (lambda q: float(np.percentile(ctime, q))) if T else (lambda q: 0.0)
+    return {
+        "scenario": scenario,
+        "controller": controller,
+        "plant": plant,
+        "steps": int(T),
+        "dt": traj.dt,
+        "termination": traj.termination,
+        "message": traj.message,
+        "formation_error": {
+            "mean": float(e[:T].mean()) if T else float(e[0]),
+            "final": float(e[-1]),
+            "max": float(e.max()),
+            "initial": float(e[0]),
+        },
+        "energy": float(energy_series(traj).sum()),
+        "distance": float(distance_series(traj).sum()),
+        "path_length": [float(x) for x in path_lengths(traj)],
+        "min_obstacle_clearance": _finite(clearance.min()),
+        "min_agent_distance": _finite(agent_gap.min()),
+        "contacts": {
+            "agent_obstacle": int((traj.contacts_agent_obstacle > 0).sum()),
+            "agent_agent": int((traj.contacts_agent_agent > 0).sum()),
+        },
+        "controller_time": {
+            "median_s": pct(50),
+            "p95_s": pct(95),
+            "max_s": float(ctime.max()) if T else 0.0,
+            "total_s": float(ctime.sum()),
+        },
+        "wall_time_s": float(wall_time),
+        "real_time_factor": float(sim_time / wall_time) if wall_time > 0 else None,
+        "solver": {
+            "failures": int((traj.status == FALLBACK).sum()),
+            "fallbacks": int(traj.fallback.sum()),
+            "relaxed": int((traj.status == RELAXED).sum()),
+            "max_slack": float(traj.slack.max()) if T else 0.0,
+            "max_violation": float(traj.violation.max()) if T else 0.0,
+            "iterations_median": float(np.median(traj.iterations)) if T else 0.0,
+            "status_counts": {str(s): int(c) for s, c in zip(status, counts)},
+        },
+        "events": len(traj.events),
+    }

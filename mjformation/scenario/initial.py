@@ -1,0 +1,94 @@
+"""The agents' initial state, and the checks that it is a safe start.
+
+``initial_state`` is deterministic in the scenario (random starts draw from the run seed on
+their own stream, so changing the noise does not move the start).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mjformation.errors import ScenarioError
+from mjformation.scenario.schema import Scenario
+
+_MAX_DRAWS = 10_000
+
+
+def _overlapping_pair(pos: np.ndarray, radius: float) -> tuple[int, int] | None:
+    if len(pos) < 2:
+        return None
+    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    d[np.diag_indices(len(pos))] = np.inf
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    return (int(min(i, j)), int(max(i, j))) if d[i, j] < 2.0 * radius - 1e-12 else None
+
+
+def initial_state(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (N, d), velocities (N, d)) at t = 0."""
+    ag = scenario.agents
+    ini = ag.initial
+    n, dim = ag.count, ag.dim
+    centre = np.asarray(ini.center, float) if ini.center else np.zeros(dim)
+    vel = np.asarray(ini.velocities, float).reshape(n, dim) if ini.velocities else np.zeros((n, dim))
+    if ini.kind == "explicit":
+        pos = np.asarray(ini.positions, float).reshape(n, dim)
+    elif ini.kind == "origin":
+        pos = np.tile(centre, (n, 1))
+    elif ini.kind == "circle":
+        ang = 2.0 * np.pi * np.arange(n) / n
+        pos = np.tile(centre, (n, 1))
+        pos[:, 0] += ini.radius * np.cos(ang)
+        pos[:, 1] += ini.radius * np.sin(ang)
+    elif ini.kind == "slots":
+        from mjformation.formation.reference import make_reference
+
+        pos = make_reference(scenario).sample(0.0).positions + centre
+    elif ini.kind == "random":
+        rng = np.random.default_rng([scenario.sim.seed, 1])
+        for _ in range(_MAX_DRAWS):
+            pos = centre + rng.uniform(ini.low, ini.high, size=(n, dim))
+            if ini.random_velocities:
+                vel = rng.uniform(ini.low, ini.high, size=(n, dim))
+            if ini.allow_overlap or _overlapping_pair(pos, ag.radius) is None:
+                break
+        else:
+            raise ScenarioError(f"no non-overlapping random start found in {_MAX_DRAWS} draws; "
+                                "widen [low, high)", scenario.source, "agents.initial.high",
+                                ini.high)
+    else:
+        raise ScenarioError("unknown initial kind", scenario.source, "agents.initial.kind",
+                            ini.kind)
+    return pos, vel
+
+
+def check_initial_state(scenario: Scenario) -> None:
+    """ScenarioError if agents start overlapping each other or inside an obstacle."""
+    from mjformation.geometry import obstacles_from_configs, signed_distances
+
+    ag = scenario.agents
+    file = scenario.source
+    if ag.initial.kind == "origin" and scenario.sim.plant != "linear" and ag.count > 1:
+        raise ScenarioError("all agents at one point is for the linear plant only (MuJoCo "
+                            "bodies cannot share a place); use circle, slots or random", file,
+                            "agents.initial.kind", "origin")
+    pos, _ = initial_state(scenario)
+    lenient = scenario.sim.plant == "linear" and (ag.initial.allow_overlap
+                                                 or ag.initial.kind == "origin")
+    if scenario.sim.plant != "linear" and ag.initial.allow_overlap:
+        raise ScenarioError("overlapping starts are for the linear plant only", file,
+                            "agents.initial.allow_overlap", True)
+    pair = None if lenient else _overlapping_pair(pos, ag.radius)
+    if pair is not None:
+        i, j = pair
+        dist = float(np.linalg.norm(pos[i] - pos[j]))
+        raise ScenarioError(f"agents {i} and {j} start overlapping (centres {dist:.3g} apart, "
+                            f"radius {ag.radius})", file, "agents.initial",
+                            [pos[i].tolist(), pos[j].tolist()])
+    obstacles = obstacles_from_configs(scenario.obstacles, ag.dim)
+    if obstacles:
+        sd = signed_distances(obstacles, pos) - ag.radius  # (N, L)
+        i, l = np.unravel_index(np.argmin(sd), sd.shape)
+        if sd[i, l] < 0 and not (scenario.sim.plant == "linear" and ag.initial.kind == "origin"):
+            raise ScenarioError(f"agent {i} starts inside obstacle {obstacles[l].name!r} "
+                                f"(clearance {sd[i, l]:.3g})", file, "agents.initial",
+                                pos[i].tolist())

@@ -1,0 +1,169 @@
+"""The run log: every control step's state, reference, command and solve info.
+
+Arrays are preallocated for the whole run and filled as it goes; ``completed`` says how many
+control steps were done, so a run stopped early (physics error, solver crash, Ctrl-C) still
+yields a consistent, truncated :class:`Trajectory` of what was computed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjformation.controllers.base import Command, RefSample
+
+
+@dataclass
+class Trajectory:
+    """A (possibly truncated) run. T = number of completed control steps.
+
+    t (T+1,) [s]; positions, velocities (T+1, N, d); ref_positions, ref_velocities (T+1, N, d);
+    centre (T+1, d); offsets (T+1, N, d) slot offsets; commands (T, N, d) as returned by the
+    controller (after its own clipping); status (T,) str; iterations (T,); solve_time (T,) [s];
+    slack (T,); violation (T,); fallback (T,) bool; controller_time (T,) [s] wall time of the
+    controller call; contacts_agent_obstacle, contacts_agent_agent (T,) number of physics
+    substeps of the step with such a contact (0 on the linear plant); modes (T+1,) automaton
+    vertex; active (T+1, N) bool; events: the automaton's event log; termination: completed,
+    interrupted, physics_error or error; message: what stopped it.
+    """
+
+    dt: float
+    t: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    ref_positions: np.ndarray
+    ref_velocities: np.ndarray
+    centre: np.ndarray
+    offsets: np.ndarray
+    commands: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    solve_time: np.ndarray
+    slack: np.ndarray
+    violation: np.ndarray
+    fallback: np.ndarray
+    controller_time: np.ndarray
+    contacts_agent_obstacle: np.ndarray
+    contacts_agent_agent: np.ndarray
+    modes: np.ndarray
+    active: np.ndarray
+    events: list[dict[str, Any]] = field(default_factory=list)
+    termination: str = "completed"
+    message: str = ""
+    command_kind: str = "acceleration"
+
+    @property
+    def steps(self) -> int:
+        return len(self.commands)
+
+    @property
+    def n_agents(self) -> int:
+        return self.positions.shape[1]
+
+    @property
+    def dim(self) -> int:
+        return self.positions.shape[2]
+
+    def save(self, path: str | Path) -> Path:
+        """Write the arrays to ``path`` (.npz); events and termination as JSON inside."""
+        path = Path(path)
+        arrays = {k: getattr(self, k) for k in ARRAY_FIELDS}
+        meta = {"dt": self.dt, "termination": self.termination, "message": self.message,
+                "command_kind": self.command_kind, "events": self.events}
+        np.savez_compressed(path, **arrays, meta=np.array(json.dumps(meta, default=str)))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Trajectory":
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in ARRAY_FIELDS}
+        return cls(dt=meta["dt"], events=meta["events"], termination=meta["termination"],
+                   message=meta["message"], command_kind=meta["command_kind"], **arrays)
+
+
+ARRAY_FIELDS = ("t", "positions", "velocities", "ref_positions", "ref_velocities", "centre",
+                "offsets", "commands", "status", "iterations", "solve_time", "slack",
+                "violation", "fallback", "controller_time", "contacts_agent_obstacle",
+                "contacts_agent_agent", "modes", "active")
+
+
+class TrajectoryLogger:
+    """Fills preallocated arrays step by step; ``trajectory()`` cuts them to what was done."""
+
+    def __init__(self, n_steps: int, n_agents: int, dim: int, dt: float, command_kind: str):
+        T, N, d = n_steps, n_agents, dim
+        self.dt = dt
+        self.command_kind = command_kind
+        self.t = np.zeros(T + 1)
+        self.positions = np.full((T + 1, N, d), np.nan)
+        self.velocities = np.full((T + 1, N, d), np.nan)
+        self.ref_positions = np.full((T + 1, N, d), np.nan)
+        self.ref_velocities = np.full((T + 1, N, d), np.nan)
+        self.centre = np.full((T + 1, d), np.nan)
+        self.offsets = np.full((T + 1, N, d), np.nan)
+        self.commands = np.zeros((T, N, d))
+        self.status = np.full(T, "", dtype="<U16")
+        self.iterations = np.zeros(T, dtype=np.int64)
+        self.solve_time = np.zeros(T)
+        self.slack = np.zeros(T)
+        self.violation = np.zeros(T)
+        self.fallback = np.zeros(T, dtype=bool)
+        self.controller_time = np.zeros(T)
+        self.contacts_agent_obstacle = np.zeros(T, dtype=np.int64)
+        self.contacts_agent_agent = np.zeros(T, dtype=np.int64)
+        self.modes = np.full(T + 1, "", dtype="<U32")
+        self.active = np.ones((T + 1, N), dtype=bool)
+        self.events: list[dict[str, Any]] = []
+        self.states_logged = 0
+        self.steps_logged = 0
+
+    def state(self, k: int, t: float, pos: np.ndarray, vel: np.ndarray, ref: RefSample,
+              mode: str = "", active: np.ndarray | None = None) -> None:
+        self.t[k] = t
+        self.positions[k] = pos
+        self.velocities[k] = vel
+        self.ref_positions[k] = ref.positions
+        self.ref_velocities[k] = ref.velocities
+        self.centre[k] = ref.centre
+        self.offsets[k] = ref.offsets
+        self.modes[k] = mode
+        if active is not None:
+            self.active[k] = active
+        self.states_logged = k + 1
+
+    def command(self, k: int, cmd: Command, controller_time: float) -> None:
+        info = cmd.info
+        self.commands[k] = cmd.u
+        self.status[k] = info.status
+        self.iterations[k] = info.iterations
+        self.solve_time[k] = info.solve_time
+        self.slack[k] = info.slack
+        self.violation[k] = info.violation
+        self.fallback[k] = info.fallback
+        self.controller_time[k] = controller_time
+
+    def contacts(self, k: int, agent_obstacle: int, agent_agent: int) -> None:
+        self.contacts_agent_obstacle[k] = agent_obstacle
+        self.contacts_agent_agent[k] = agent_agent
+        self.steps_logged = k + 1
+
+    def trajectory(self, termination: str = "completed", message: str = "") -> Trajectory:
+        """The log cut to T = completed steps (states 0..T, commands 0..T-1)."""
+        T = max(min(self.steps_logged, self.states_logged - 1), 0)
+        s, c = slice(0, T + 1), slice(0, T)
+        return Trajectory(
+            dt=self.dt, t=self.t[s], positions=self.positions[s], velocities=self.velocities[s],
+            ref_positions=self.ref_positions[s], ref_velocities=self.ref_velocities[s],
+            centre=self.centre[s], offsets=self.offsets[s], commands=self.commands[c],
+            status=self.status[c], iterations=self.iterations[c], solve_time=self.solve_time[c],
+            slack=self.slack[c], violation=self.violation[c], fallback=self.fallback[c],
+            controller_time=self.controller_time[c],
+            contacts_agent_obstacle=self.contacts_agent_obstacle[c],
+            contacts_agent_agent=self.contacts_agent_agent[c], modes=self.modes[s],
+            active=self.active[s], events=list(self.events), termination=termination,
+            message=message, command_kind=self.command_kind)

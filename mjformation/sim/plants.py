@@ -1,0 +1,189 @@
+"""Plants: what integrates the agents between control steps.
+
+Both plants take the controller's command (N, d) once per control period and hold it
+(zero-order hold) for the period:
+
+* :class:`LinearPlant` integrates the discrete model x+ = A x + B u exactly (the thesis'
+  setting, and fast tests);
+* :class:`MujocoPlant` writes actuator controls and steps MuJoCo ``substeps`` times:
+  double integrator -> force actuators, ctrl = m a; single integrator -> velocity actuators,
+  ctrl = v. Contacts are real; each step reports how many substeps had an agent-obstacle and
+  an agent-agent contact. New MuJoCo warnings, NaN or a velocity blow-up raise PhysicsError.
+
+Optional velocity noise U(-a, a) is added to every velocity component after each control
+step (the thesis' MPC disturbance), drawn from the run seed's own stream.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from mjformation.controllers.base import ACCELERATION, VELOCITY, AgentModel
+from mjformation.errors import PhysicsError
+
+# A velocity this many times the agents' velocity bound (or 1e3) is a divergence.
+_DIVERGENCE_FACTOR = 100.0
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """Per control step: substeps with agent-obstacle / agent-agent contact."""
+
+    agent_obstacle: int = 0
+    agent_agent: int = 0
+
+
+class Plant(ABC):
+    """positions()/velocities() (N, d) of the current state; step(u, kind) advances one period."""
+
+    n: int
+    dim: int
+
+    @abstractmethod
+    def reset(self, positions: np.ndarray, velocities: np.ndarray) -> None: ...
+
+    @abstractmethod
+    def state(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @abstractmethod
+    def step(self, u: np.ndarray, kind: str, k: int) -> StepReport: ...
+
+
+class LinearPlant(Plant):
+    """The exact discrete model ``model`` (per-axis A_axis, B_axis) of every agent.
+
+    Double integrator: [p; v]+ = A [p; v] + B a (per axis). Single integrator: p+ = p + dt u,
+    v = u (the commanded velocity).
+    """
+
+    def __init__(self, model: AgentModel, velocity_noise: float = 0.0, seed: int = 0):
+        self.model = model
+        self.n, self.dim = model.n_agents, model.dim
+        self.noise = velocity_noise
+        self.rng = np.random.default_rng([seed, 2])
+
+    def reset(self, positions: np.ndarray, velocities: np.ndarray) -> None:
+        self.p = np.array(positions, float)
+        self.v = np.array(velocities, float)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.p.copy(), self.v.copy()
+
+    def step(self, u: np.ndarray, kind: str, k: int) -> StepReport:
+        A, B = self.model.A_axis, self.model.B_axis
+        if self.model.dynamics == "single_integrator" or kind == VELOCITY:
+            self.p = self.p + self.model.dt * u
+            self.v = np.array(u, float)
+        else:
+            p, v = self.p, self.v
+            self.p = A[0, 0] * p + A[0, 1] * v + B[0, 0] * u
+            self.v = A[1, 0] * p + A[1, 1] * v + B[1, 0] * u
+        if self.noise > 0:
+            self.v = self.v + self.rng.uniform(-self.noise, self.noise, size=self.v.shape)
+        if not (np.all(np.isfinite(self.p)) and np.all(np.isfinite(self.v))):
+            bad = int(np.argmax(~np.isfinite(self.p).all(1) | ~np.isfinite(self.v).all(1)))
+            raise PhysicsError("state became NaN/inf", step=k, agent=bad)
+        return StepReport()
+
+
+class MujocoPlant(Plant):
+    """Agents as MuJoCo bodies with slide joints (see :mod:`mjformation.scene.builder`).
+
+    Args:
+        scene: the built scene (compiled model and index maps); model: the agent model
+        (dynamics, mass, bounds); substeps: physics steps per control period;
+        velocity_noise, seed: as in LinearPlant; obstacle_velocities: {mocap id: (d,)} for
+        moving obstacles, moved every substep.
+    """
+
+    def __init__(self, scene, model: AgentModel, substeps: int, velocity_noise: float = 0.0,
+                 seed: int = 0):
+        self.scene = scene
+        self.mj_model: mujoco.MjModel = scene.model
+        self.data = mujoco.MjData(self.mj_model)
+        self.model = model
+        self.n, self.dim = model.n_agents, model.dim
+        self.substeps = substeps
+        self.noise = velocity_noise
+        self.rng = np.random.default_rng([seed, 2])
+        self.qpos_adr = np.asarray(scene.qpos_adr)
+        self.qvel_adr = np.asarray(scene.qvel_adr)
+        self.ctrl_adr = np.asarray(scene.ctrl_adr)
+        # geom id -> 1 for agents, 2 for obstacles, 0 otherwise: classifies contacts quickly.
+        self.geom_class = np.zeros(self.mj_model.ngeom, dtype=np.int8)
+        self.geom_class[np.asarray(scene.agent_geom_ids, int)] = 1
+        if len(scene.obstacle_geom_ids):
+            self.geom_class[np.asarray(scene.obstacle_geom_ids, int)] = 2
+        self.moving = [(int(mid), np.asarray(p0, float), np.asarray(vel, float))
+                       for mid, p0, vel in getattr(scene, "moving_obstacles", [])]
+        self.vmax = max(_DIVERGENCE_FACTOR * model.max_velocity, 1e3)
+        self.gain = model.mass if model.dynamics == "double_integrator" else 1.0
+
+    def reset(self, positions: np.ndarray, velocities: np.ndarray) -> None:
+        mujoco.mj_resetData(self.mj_model, self.data)
+        self.data.qpos[self.qpos_adr] = positions
+        self.data.qvel[self.qvel_adr] = velocities
+        mujoco.mj_forward(self.mj_model, self.data)
+        self._warnings = self._warning_counts()
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.qpos[self.qpos_adr].copy(), self.data.qvel[self.qvel_adr].copy()
+
+    def _warning_counts(self) -> np.ndarray:
+        return np.array([w.number for w in self.data.warning])
+
+    def _contacts(self) -> tuple[bool, bool]:
+        ncon = self.data.ncon
+        if ncon == 0:
+            return False, False
+        g = self.data.contact.geom[:ncon]
+        dist = self.data.contact.dist[:ncon]
+        cls = self.geom_class[g]
+        touching = dist <= 0.0  # margin 0: only real penetration/touch counts
+        ao = np.any(touching & (((cls[:, 0] == 1) & (cls[:, 1] == 2))
+                                | ((cls[:, 0] == 2) & (cls[:, 1] == 1))))
+        aa = np.any(touching & (cls[:, 0] == 1) & (cls[:, 1] == 1))
+        return bool(ao), bool(aa)
+
+    def step(self, u: np.ndarray, kind: str, k: int) -> StepReport:
+        expected = VELOCITY if self.model.dynamics == "single_integrator" else ACCELERATION
+        if kind != expected:
+            raise PhysicsError(f"a {kind} command cannot drive {self.model.dynamics} actuators",
+                               step=k)
+        self.data.ctrl[self.ctrl_adr] = self.gain * np.asarray(u)
+        n_ao = n_aa = 0
+        for _ in range(self.substeps):
+            for mid, p0, vel in self.moving:
+                self.data.mocap_pos[mid] = p0 + vel * self.data.time
+            mujoco.mj_step(self.mj_model, self.data)
+            ao, aa = self._contacts()
+            n_ao += ao
+            n_aa += aa
+        if self.noise > 0:
+            self.data.qvel[self.qvel_adr] += self.rng.uniform(-self.noise, self.noise,
+                                                              size=(self.n, self.dim))
+            mujoco.mj_forward(self.mj_model, self.data)
+        self._check(k)
+        return StepReport(n_ao, n_aa)
+
+    def _check(self, k: int) -> None:
+        qpos = self.data.qpos[self.qpos_adr]
+        qvel = self.data.qvel[self.qvel_adr]
+        bad = ~np.isfinite(qpos).all(1) | ~np.isfinite(qvel).all(1)
+        if bad.any():
+            raise PhysicsError("the simulation diverged (NaN/inf state)", step=k,
+                               agent=int(np.argmax(bad)))
+        speed = np.abs(qvel).max(1)
+        if speed.max() > self.vmax:
+            raise PhysicsError(f"the simulation diverged (speed {speed.max():.3g} > "
+                               f"{self.vmax:.3g})", step=k, agent=int(np.argmax(speed)))
+        counts = self._warning_counts()
+        new = np.nonzero(counts > self._warnings)[0]
+        if len(new):
+            names = [mujoco.mjtWarning(int(i)).name for i in new]
+            raise PhysicsError(f"MuJoCo warning {', '.join(names)}", step=k)
+        self._warnings = counts

@@ -1,0 +1,26 @@
+# A 3-D formation: 6 agents on a circle climbing a helix past spheres and boxes.
+name: helix_3d
+description: 3-D helix reference, 6 agents, spheres and boxes
+sim: {timestep: 0.01, control_period: 0.2, steps: 250, seed: 0, plant: mujoco}
+agents:
+  count: 6
+  dim: 3
+  radius: 0.3
+  max_input: 5.0
+  max_velocity: 4.0
+  initial: {kind: slots}
+formation: {shape: circle, radius: 2.0}
+reference:
+  kind: helix
+  time_unit: 1.0
+  radius: 8.0
+  pitch: 6.0
+  period: 50.0
+  start: [0.0, 0.0, 3.0]
+obstacles:
+  - {kind: sphere, name: ball0, center: [-8.0, 8.0, 6.0], radius: 1.5, margin: 0.3}
+  - {kind: sphere, name: ball1, center: [-16.0, 0.0, 7.5], radius: 1.2, margin: 0.3}
+  - {kind: box, name: crate0, center: [-8.0, -8.0, 9.0], half_sizes: [1.0, 1.5, 1.0], euler_deg: [0, 0, 30], margin: 0.3}
+  - {kind: box, name: crate1, center: [0.0, 0.0, 14.0], half_sizes: [1.2, 1.2, 0.8], euler_deg: [20, 0, 45], margin: 0.3}
+controller: lqr
+render: {camera: perspective, width: 640, height: 480, fps: 30, speed: 2.0, quality: fast}
