@@ -344,9 +344,11 @@ def _obstacles(raw: Any, file: str, dim: int) -> tuple[S.ObstacleConfig, ...]:
         if kind == "mesh":
             from mjformation.geometry import asset_path
 
-            if not asset_path(ob.file).is_file():
+            try:
+                asset_path(ob.file)
+            except FileNotFoundError:
                 raise ScenarioError("mesh file not found (looked in assets/)", file,
-                                    f"{key}.file", ob.file)
+                                    f"{key}.file", ob.file) from None
         out.append(ob)
     return tuple(out)
 

@@ -278,7 +278,7 @@ def build_scene(scenario: Scenario, obstacles: Sequence[Any],
     root.asset.add("material", name="agent", specular=0.4, shininess=0.5,
                    reflectance=0.0)
     floor_z = z_low - (0.0 if d == 2 else radius)
-    root.worldbody.add("geom", name="floor", type="plane", size=[0.0, 0.0, 0.05],
+    root.worldbody.add("geom", name="floor", type="plane", size=[2.0 * span, 2.0 * span, 0.05],
                        pos=[*centre_xy.tolist(), floor_z], material="floor",
                        contype=0, conaffinity=0, group=0)
     root.worldbody.add("light", name="sun", type="directional", castshadow=pretty,

@@ -68,7 +68,7 @@ def render_replay(traj: Trajectory, scenario, obstacles: Sequence, path: Path,
     n_frames = int(math.floor(duration / frame_dt + 1e-9)) + 1
     recorder = VideoRecorder(scene.model, scene, rc, frame_dt)
     qpos_adr = np.asarray(scene.qpos_adr)
-    moving = list(getattr(scene, "moving_obstacles", []))
+    moving = len(getattr(scene, "moving_mocap_ids", ())) > 0
     n = traj.n_agents
     ring = [(i, (i + 1) % n) for i in range(n)] if n > 2 else ([(0, 1)] if n == 2 else [])
     try:
@@ -76,8 +76,8 @@ def render_replay(traj: Trajectory, scenario, obstacles: Sequence, path: Path,
             t = f * frame_dt
             pos, k = hermite(traj, t)
             data.qpos[qpos_adr] = pos
-            for mid, p0, vel in moving:
-                data.mocap_pos[mid] = np.asarray(p0) + np.asarray(vel) * t
+            if moving:
+                scene.set_moving_obstacles(data, t)
             mujoco.mj_forward(scene.model, data)
             kk = min(int(round(t / traj.dt)), traj.steps)
             mode = str(traj.modes[kk]) if len(traj.modes) else ""

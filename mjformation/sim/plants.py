@@ -96,8 +96,8 @@ class MujocoPlant(Plant):
     Args:
         scene: the built scene (compiled model and index maps); model: the agent model
         (dynamics, mass, bounds); substeps: physics steps per control period;
-        velocity_noise, seed: as in LinearPlant; obstacle_velocities: {mocap id: (d,)} for
-        moving obstacles, moved every substep.
+        velocity_noise, seed: as in LinearPlant. Moving obstacles (mocap bodies) are moved
+        every substep to pos0 + t v.
     """
 
     def __init__(self, scene, model: AgentModel, substeps: int, velocity_noise: float = 0.0,
@@ -118,8 +118,7 @@ class MujocoPlant(Plant):
         self.geom_class[np.asarray(scene.agent_geom_ids, int)] = 1
         if len(scene.obstacle_geom_ids):
             self.geom_class[np.asarray(scene.obstacle_geom_ids, int)] = 2
-        self.moving = [(int(mid), np.asarray(p0, float), np.asarray(vel, float))
-                       for mid, p0, vel in getattr(scene, "moving_obstacles", [])]
+        self.has_moving = len(getattr(scene, "moving_mocap_ids", ())) > 0
         self.vmax = max(_DIVERGENCE_FACTOR * model.max_velocity, 1e3)
         self.gain = model.mass if model.dynamics == "double_integrator" else 1.0
 
@@ -157,8 +156,8 @@ class MujocoPlant(Plant):
         self.data.ctrl[self.ctrl_adr] = self.gain * np.asarray(u)
         n_ao = n_aa = 0
         for _ in range(self.substeps):
-            for mid, p0, vel in self.moving:
-                self.data.mocap_pos[mid] = p0 + vel * self.data.time
+            if self.has_moving:
+                self.scene.set_moving_obstacles(self.data, self.data.time)
             mujoco.mj_step(self.mj_model, self.data)
             ao, aa = self._contacts()
             n_ao += ao
