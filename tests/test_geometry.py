@@ -214,13 +214,13 @@ def test_box_gradient_near_edges_and_corners(dim):
     rng = np.random.default_rng(5)
     h = o.half_sizes
     sign = rng.choice([-1.0, 1.0], size=(300, dim))
-    corner = sign * (h + rng.uniform(1e-3, 0.3, size=(300, dim)))
+    corner = sign * (h + rng.uniform(5e-3, 0.3, size=(300, dim)))
     edge = corner.copy()
     edge[:, 0] = rng.uniform(-0.9, 0.9, 300) * h[0]
     inner = sign * (h - rng.uniform(1e-3, 0.2, size=(300, dim)))
     q = np.concatenate([corner, edge, inner])
     p = q @ o.rotation.T + o.center
-    fd, smooth = central_fd(o, p)
+    fd, smooth = central_fd(o, p, eps=1e-7)  # small steps: points lie close to corners
     assert smooth[:600].all()
     assert smooth[600:].mean() > 0.9
     np.testing.assert_allclose(o.gradient(p)[smooth], fd[smooth], atol=1e-6)

@@ -7,6 +7,7 @@ and a world point is x = center + R x_local. (scipy spells the same sequence ``"
 
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -81,8 +82,14 @@ def euler_to_matrix(euler_deg: Sequence[float] | np.ndarray) -> np.ndarray:
 
 
 def matrix_to_euler(R: np.ndarray) -> np.ndarray:
-    """MuJoCo intrinsic-xyz euler angles (3,) [deg] of a rotation matrix (3, 3)."""
-    return Rotation.from_matrix(R).as_euler("XYZ", degrees=True)
+    """MuJoCo intrinsic-xyz euler angles (3,) [deg] of a rotation matrix (3, 3).
+
+    At gimbal lock (middle angle +/- 90 deg, e.g. a capsule lying along x) the split between
+    the first and third angle is arbitrary; scipy's choice still reproduces R exactly.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Gimbal lock detected")
+        return Rotation.from_matrix(R).as_euler("XYZ", degrees=True)
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:

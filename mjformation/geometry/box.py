@@ -91,7 +91,7 @@ class Box(Shape):
         diff = q - np.clip(q, -self.half_sizes, self.half_sizes)
         dist = np.linalg.norm(diff, axis=1)
         g = np.zeros_like(q)
-        out = dist > 0.0
+        out = dist > 1e-12  # on the surface up to rounding: the face normal, not noise
         g[out] = diff[out] / dist[out, None]
         if np.any(~out):
             k, sign = self._inside_face(q[~out])

@@ -91,10 +91,12 @@ class Cylinder(Shape):
         q = self._local(p)
         radial, _, er, ez = self._parts(q)
         diff = q - self._nearest_local(q)
-        inside = (er <= 0.0) & (ez <= 0.0)
+        dist = np.linalg.norm(diff, axis=1)
+        # on the surface up to rounding, (p - q) / |p - q| is noise: use the face normal
+        inside = ((er <= 0.0) & (ez <= 0.0)) | (dist <= 1e-12)
         g = np.zeros_like(q)
         out = ~inside
-        g[out] = diff[out] / np.linalg.norm(diff[out], axis=1)[:, None]
+        g[out] = diff[out] / dist[out, None]
         side = inside & (er >= ez)
         cap = inside & ~side
         g[side] = radial[side]

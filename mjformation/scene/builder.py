@@ -262,8 +262,8 @@ def build_scene(scenario: Scenario, obstacles: Sequence[Any],
     glob.offheight = max(int(render.height), 480)
     visual.quality.offsamples = 4 if pretty else 0
     visual.quality.shadowsize = 2048
-    visual.headlight.ambient = [0.35, 0.35, 0.35]
-    visual.headlight.diffuse = [0.45, 0.45, 0.45]
+    visual.headlight.ambient = [0.3, 0.3, 0.3]
+    visual.headlight.diffuse = [0.3, 0.3, 0.3]
     visual.headlight.specular = [0.1, 0.1, 0.1]
     visual.map.znear = 0.01
     visual.map.zfar = 60.0
@@ -281,16 +281,18 @@ def build_scene(scenario: Scenario, obstacles: Sequence[Any],
     root.worldbody.add("geom", name="floor", type="plane", size=[2.0 * span, 2.0 * span, 0.05],
                        pos=[*centre_xy.tolist(), floor_z], material="floor",
                        contype=0, conaffinity=0, group=0)
+    # Straight down: an oblique directional light over a scene this size shows shadow acne
+    # on the floor (the shadow map spans the whole extent).
     root.worldbody.add("light", name="sun", type="directional", castshadow=pretty,
-                       pos=[*centre_xy.tolist(), z_top + span], dir=[0.25, 0.35, -1.0],
-                       diffuse=[0.5, 0.5, 0.5], specular=[0.2, 0.2, 0.2])
+                       pos=[*centre_xy.tolist(), z_top + span], dir=[0.0, 0.0, -1.0],
+                       diffuse=[0.4, 0.4, 0.4], specular=[0.2, 0.2, 0.2])
     # Orthographic: fovy is the visible height [units]; fit the box in both directions.
     top_height = float(max(2.0 * half[1], 2.0 * half[0] / aspect))
     root.worldbody.add("camera", name="top", projection="orthographic", fovy=top_height,
                        pos=[*centre_xy.tolist(), z_top + span], xyaxes=[1, 0, 0, 0, 1, 0])
     elev = math.radians(PERSPECTIVE_ELEVATION)
     fit = max(half[1], half[0] / aspect)
-    dist = 1.15 * fit / math.tan(math.radians(PERSPECTIVE_FOVY) / 2.0) + (z_top - z_low)
+    dist = 0.95 * fit / math.tan(math.radians(PERSPECTIVE_FOVY) / 2.0) + (z_top - z_low)
     target = np.array([*centre_xy.tolist(), 0.0])
     cam_pos = target + dist * np.array([0.0, -math.cos(elev), math.sin(elev)])
     root.worldbody.add("camera", name="perspective", fovy=PERSPECTIVE_FOVY,

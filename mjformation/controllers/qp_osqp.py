@@ -1,0 +1,208 @@
+"""A thin OSQP (1.x) wrapper for receding-horizon QPs: set up once, update values, trust by status.
+
+The problem is the OSQP standard form
+
+    minimise 1/2 z' P z + q' z   subject to   l <= A z <= u,
+
+set up once per run with a fixed sparsity pattern; each control step only ``update`` s the
+values that changed (q, l, u, and A's non-zeros in CSC order) and re-solves warm-started from
+the previous iterate (OSQP's own warm start; after an untrusted solve the last *trusted*
+primal/dual pair is restored first, so a failed step does not poison the next one).
+
+Trust rule (``QpSolution.trusted``): status ``solved`` is trusted after a finite check;
+``solved inaccurate`` is trusted only if the independent violation max(l - A z, A z - u, 0)
+recomputed here from the matrices is <= ``accept_violation``; every other status (infeasible,
+max iterations, time limit, non-convex, unsolved) is not trusted. ``infeasible`` flags a
+primal-infeasibility certificate, which drives the controllers' relaxation ladders.
+
+Settings (``osqp_settings``): eps_abs = eps_rel = 1e-5 (the controllers add a 1e-3 back-off to
+their safety rows, far above the resulting residual), polishing off (it costs a second
+factorisation and the back-off makes it unnecessary), adaptive rho on, termination checked
+every 5 iterations (warm-started control QPs converge in a few tens), verbose off.
+
+Speed: the pybind extension object (``OSQP._solver``) is called directly for update/solve when
+present, skipping the Python wrapper's per-call bookkeeping (about 12 us per step, half of a
+small QP's whole solve); the public API is the fallback and gives identical results.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from mjformation.errors import SolverError
+
+OSQP_INF = 1e30  # OSQP_INFTY: bounds beyond this are "no bound"
+
+_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_PRIMAL_INFEASIBLE = (int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
+                      int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE))
+
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-5,
+    "eps_rel": 1e-5,
+    "eps_prim_inf": 1e-6,
+    "max_iter": 4000,
+    "polishing": False,
+    "adaptive_rho": True,
+    "check_termination": 5,
+    "warm_starting": True,
+    "verbose": False,
+}
+
+
+def osqp_settings(**overrides: Any) -> dict[str, Any]:
+    """The default OSQP settings (see the module docstring) with ``overrides``."""
+    out = dict(DEFAULT_SETTINGS)
+    out.update(overrides)
+    return out
+
+
+def row_violation(A: sp.spmatrix, z: np.ndarray, l: np.ndarray, u: np.ndarray) -> float:
+    """Worst violation max_i max(l_i - (A z)_i, (A z)_i - u_i, 0) [row units] (inf-norm)."""
+    if A.shape[0] == 0:
+        return 0.0
+    az = A @ z
+    return float(max(0.0, np.max(l - az), np.max(az - u)))
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """x (n,), y (m,) primal/dual (copies); status: OSQP's word; status_val: its code;
+    iterations; solve_time [s] (wall time of the update-free solve call); trusted (see the
+    module docstring); violation: max row violation of x (computed here); infeasible: OSQP
+    returned a primal infeasibility certificate."""
+
+    x: np.ndarray
+    y: np.ndarray
+    status: str
+    status_val: int
+    iterations: int
+    solve_time: float
+    trusted: bool
+    violation: float
+    infeasible: bool
+
+
+class OsqpQp:
+    """One OSQP problem with a fixed sparsity pattern.
+
+    Args:
+        P: (n, n) sparse cost Hessian (upper triangle used); q: (n,); A: (m, n) sparse,
+        kept in CSC with sorted indices (``Ax`` updates follow ``self.A.data`` order);
+        l, u: (m,) bounds (+-inf allowed); settings: OSQP settings (default
+        :func:`osqp_settings`); accept_violation: how far a ``solved inaccurate`` answer may
+        violate the rows and still be trusted [row units].
+    """
+
+    def __init__(self, P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, l: np.ndarray,
+                 u: np.ndarray, settings: dict[str, Any] | None = None,
+                 accept_violation: float = 1e-4):
+        self.P = sp.triu(sp.csc_matrix(P), format="csc")
+        self.P.sort_indices()
+        self.A = sp.csc_matrix(A, copy=True)
+        self.A.sort_indices()
+        self.q = np.array(q, float)
+        self.l = np.maximum(np.array(l, float), -OSQP_INF)
+        self.u = np.minimum(np.array(u, float), OSQP_INF)
+        self.n, self.m = self.A.shape[1], self.A.shape[0]
+        self.accept_violation = float(accept_violation)
+        self.settings = osqp_settings() if settings is None else dict(settings)
+        self._solver = osqp.OSQP()
+        try:
+            self._solver.setup(self.P, self.q, self.A, self.l, self.u, **self.settings)
+        except Exception as exc:  # OSQPException / ValueError from bad data
+            raise SolverError(f"OSQP setup failed ({type(exc).__name__}: {exc})") from exc
+        ext = getattr(self._solver, "_solver", None)
+        self._ext = ext if ext is not None and hasattr(ext, "update_data_vec") else None
+        self._good: tuple[np.ndarray, np.ndarray] | None = None
+        self._restore = False
+
+    # ------------------------------------------------------------------ data
+    def update(self, q: np.ndarray | None = None, l: np.ndarray | None = None,
+               u: np.ndarray | None = None, Ax: np.ndarray | None = None) -> None:
+        """New values: q (n,), l, u (m,), Ax (nnz(A),) in ``self.A.data`` order."""
+        if q is not None:
+            self.q = q
+        if l is not None:
+            self.l = np.maximum(l, -OSQP_INF)
+        if u is not None:
+            self.u = np.minimum(u, OSQP_INF)
+        if Ax is not None:
+            self.A.data[:] = Ax
+        if self._ext is not None:
+            if q is not None or l is not None or u is not None:
+                self._ext.update_data_vec(q=q, l=None if l is None else self.l,
+                                          u=None if u is None else self.u)
+            if Ax is not None:
+                self._ext.update_data_mat(P_x=None, P_i=None, A_x=self.A.data, A_i=None)
+        else:
+            kw: dict[str, Any] = {}
+            if q is not None:
+                kw["q"] = q
+            if l is not None:
+                kw["l"] = self.l
+            if u is not None:
+                kw["u"] = self.u
+            if Ax is not None:
+                kw["Ax"] = self.A.data
+            self._solver.update(**kw)
+
+    def warm_start(self, x: np.ndarray, y: np.ndarray | None = None) -> None:
+        self._solver.warm_start(x=x, y=y)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self) -> QpSolution:
+        """Solve from the current values; see the module docstring for ``trusted``."""
+        if self._restore and self._good is not None:
+            self._solver.warm_start(x=self._good[0], y=self._good[1])
+        t0 = time.perf_counter()
+        if self._ext is not None:
+            self._ext.solve()
+            info = self._ext.info
+            x = np.array(self._ext.solution.x)
+            y = np.array(self._ext.solution.y)
+        else:
+            res = self._solver.solve(raise_error=False)
+            info = res.info
+            x, y = np.array(res.x), np.array(res.y)
+        elapsed = time.perf_counter() - t0
+        code = int(info.status_val)
+        finite = bool(np.all(np.isfinite(x)))
+        violation = row_violation(self.A, x, self.l, self.u) if finite else float("inf")
+        trusted = finite and (code == _SOLVED
+                              or (code == _INACCURATE and violation <= self.accept_violation))
+        if trusted:
+            self._good = (x, y)
+        self._restore = not trusted
+        return QpSolution(x=x, y=y, status=str(info.status), status_val=code,
+                          iterations=int(info.iter), solve_time=elapsed, trusted=trusted,
+                          violation=violation, infeasible=code in _PRIMAL_INFEASIBLE)
+
+
+def csc_with_map(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+                 ) -> tuple[sp.csc_matrix, np.ndarray]:
+    """A CSC pattern from COO (rows, cols) without duplicates, and ``perm`` with
+    ``A.data = values[perm]`` for values listed in COO order.
+
+    Build the values of a step in the (vectorised) COO order, then ``values[perm]`` is the
+    ``Ax`` of :meth:`OsqpQp.update`; the pattern never changes.
+    """
+    rows = np.asarray(rows, np.int64)
+    cols = np.asarray(cols, np.int64)
+    order = np.lexsort((rows, cols))  # CSC: by column, then row
+    r, c = rows[order], cols[order]
+    if len(r) > 1 and np.any((np.diff(c) == 0) & (np.diff(r) == 0)):
+        raise ValueError("duplicate entries in a QP pattern")
+    indptr = np.zeros(shape[1] + 1, np.int64)
+    np.add.at(indptr, c + 1, 1)
+    indptr = np.cumsum(indptr)
+    A = sp.csc_matrix((np.ones(len(r)), r.astype(np.int32), indptr.astype(np.int32)),
+                      shape=shape)
+    return A, order

@@ -1,0 +1,71 @@
+"""Metrics on a hand-computed two-step trajectory."""
+
+import numpy as np
+import pytest
+
+from mjformation.geometry import Sphere
+from mjformation.metrics import compute_metrics
+from mjformation.sim.log import Trajectory
+
+
+def two_step_trajectory():
+    # 2 agents in 2-D, 2 control steps of dt = 0.5
+    pos = np.array([[[0.0, 0.0], [3.0, 0.0]],
+                    [[0.0, 1.0], [3.0, 0.0]],
+                    [[0.0, 1.0], [3.0, 2.0]]])
+    ref = np.array([[[0.0, 0.0], [3.0, 4.0]],
+                    [[0.0, 0.0], [3.0, 0.0]],
+                    [[0.0, 1.0], [3.0, 2.0]]])
+    u = np.array([[[3.0, 4.0], [0.0, 0.0]],
+                  [[0.0, 0.0], [1.0, 0.0]]])
+    T, N = 2, 2
+    return Trajectory(
+        dt=0.5, t=np.array([0.0, 0.5, 1.0]), positions=pos, velocities=np.zeros_like(pos),
+        ref_positions=ref, ref_velocities=np.zeros_like(pos), centre=ref.mean(axis=1),
+        offsets=np.zeros_like(pos), commands=u, status=np.array(["solved", "fallback"]),
+        iterations=np.array([3, 5]), solve_time=np.array([1e-4, 2e-4]),
+        slack=np.array([0.0, 0.25]), violation=np.array([0.0, 1e-3]),
+        fallback=np.array([False, True]), controller_time=np.array([0.001, 0.003]),
+        contacts_agent_obstacle=np.array([0, 4]), contacts_agent_agent=np.array([1, 0]),
+        modes=np.array(["", "", ""]), active=np.ones((T + 1, N), bool))
+
+
+def test_hand_computed_metrics():
+    traj = two_step_trajectory()
+    ob = Sphere(name="s", center=np.array([0.0, 3.0]), radius=1.0)
+    m = compute_metrics(traj, [ob], radius=0.25, scenario="hand", controller="c", plant="linear",
+                        wall_time=2.0)
+    # formation error: e0 = ||(0,0,0,-4)|| = 4, e1 = ||(0,1,0,0)|| = 1, e2 = 0
+    assert m["formation_error"]["mean"] == pytest.approx((4.0 + 1.0) / 2)
+    assert m["formation_error"]["final"] == pytest.approx(0.0)
+    assert m["formation_error"]["max"] == pytest.approx(4.0)
+    # energy: ||(3,4,0,0)|| + ||(0,0,1,0)|| = 5 + 1
+    assert m["energy"] == pytest.approx(6.0)
+    # thesis distance: ||(0,1,0,0)|| + ||(0,0,0,2)|| = 1 + 2; per agent: [1, 2]
+    assert m["distance"] == pytest.approx(3.0)
+    assert m["path_length"] == pytest.approx([1.0, 2.0])
+    # clearance: agent 0 at (0,1) is 2 from the centre -> surface 1, minus radius 0.25
+    assert m["min_obstacle_clearance"] == pytest.approx(0.75)
+    # agents: closest at step 0: (0,0)-(3,0) = 3 (sqrt(10), sqrt(10) later); minus 2 r
+    assert m["min_agent_distance"] == pytest.approx(3.0 - 0.5)
+    assert m["contacts"] == {"agent_obstacle": 1, "agent_agent": 1}
+    assert m["solver"]["failures"] == 1 and m["solver"]["fallbacks"] == 1
+    assert m["solver"]["max_slack"] == pytest.approx(0.25)
+    assert m["controller_time"]["total_s"] == pytest.approx(0.004)
+    assert m["controller_time"]["median_s"] == pytest.approx(0.002)
+    assert m["real_time_factor"] == pytest.approx(1.0 / 2.0)
+    assert m["steps"] == 2
+
+
+def test_no_obstacles_gives_null_clearance():
+    m = compute_metrics(two_step_trajectory(), [], radius=0.25)
+    assert m["min_obstacle_clearance"] is None
+
+
+def test_trajectory_roundtrip(tmp_path):
+    traj = two_step_trajectory()
+    path = traj.save(tmp_path / "t.npz")
+    back = Trajectory.load(path)
+    np.testing.assert_array_equal(back.positions, traj.positions)
+    np.testing.assert_array_equal(back.status, traj.status)
+    assert back.dt == traj.dt
