@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -20,8 +21,8 @@ from mjformation.geometry import (  # noqa: E402
     Sphere,
     asset_path,
     from_config,
-    mjcf_geom_spec,
     min_clearance,
+    mjcf_geom_spec,
     obstacles_from_configs,
     signed_distances,
 )
@@ -110,10 +111,14 @@ def mujoco_distances(o, p3: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("key", list(SHAPES_3D))
 def test_signed_distance_matches_mujoco_3d(key):
+    """Outside and inside (MuJoCo reports the probe's penetration depth as a negative
+    distance): exact to rounding for primitives; MuJoCo stores mesh vertices in float32."""
     o = SHAPES_3D[key]()
-    p = outside_points(o, 150, np.random.default_rng(1))
-    # float32 mesh vertices in MuJoCo limit the mesh to ~1e-6
-    np.testing.assert_allclose(o.signed_distance(p), mujoco_distances(o, p), atol=2e-6)
+    p = random_points(o, 1500, np.random.default_rng(1))
+    phi = o.signed_distance(p)
+    p = np.concatenate([p[phi > 0.01][:120], p[phi < -0.01][:60]])
+    tol = 5e-7 if key == "mesh" else 1e-12
+    np.testing.assert_allclose(o.signed_distance(p), mujoco_distances(o, p), rtol=0, atol=tol)
 
 
 @pytest.mark.parametrize("key", ["disc", "rectangle", "cylinder", "stadium", "point"])
@@ -124,7 +129,8 @@ def test_2d_cross_section_matches_mujoco_geom(key):
     p = outside_points(o, 100, np.random.default_rng(2))
     z = spec["pos"][2]  # mid height of extruded shapes; the axis height of a lying capsule
     p3 = np.column_stack([p, np.full(len(p), z)])
-    np.testing.assert_allclose(o.signed_distance(p), mujoco_distances(o, p3), atol=1e-6)
+    np.testing.assert_allclose(o.signed_distance(p), mujoco_distances(o, p3), rtol=0,
+                               atol=1e-12)
 
 
 def test_mesh_from_vertices_matches_mujoco_vertex_mesh():
@@ -133,7 +139,8 @@ def test_mesh_from_vertices_matches_mujoco_vertex_mesh():
     o = ConvexMesh("v", v, [1.0, 2.0, 0.5], 0.8, [5, 15, 25])
     assert mjcf_geom_spec(o)["mesh_file"] is None
     p = outside_points(o, 80, rng)
-    np.testing.assert_allclose(o.signed_distance(p), mujoco_distances(o, p), atol=2e-6)
+    np.testing.assert_allclose(o.signed_distance(p), mujoco_distances(o, p), rtol=0,
+                               atol=5e-7)
 
 
 @pytest.mark.parametrize("key", ["box", "cylinder", "capsule", "mesh"])
@@ -257,11 +264,11 @@ def test_nearest_point_beats_boundary_samples(key, make):
 def test_box_equals_box_shaped_mesh(make):
     """Two independent exact formulas: the closed form box and the hull polytope code."""
     box = make()
-    mesh = ConvexMesh("m", np.pad(box.corners() - box.center, ((0, 0), (0, 3 - box.dim))),
-                      box.center, 1.0) if box.dim == 3 else None
-    if box.dim == 2:
+    if box.dim == 3:
+        mesh = ConvexMesh("m", box.corners() - box.center, box.center)
+    else:  # a prism over the rectangle: its xy projection is the rectangle
         c3 = np.pad(box.corners(), ((0, 0), (0, 1)))
-        mesh = ConvexMesh("m", np.concatenate([c3, c3 + [0, 0, 1]]), [0.0, 0.0])
+        mesh = ConvexMesh("m", np.concatenate([c3, c3 + [0.0, 0.0, 1.0]]), [0.0, 0.0])
     p = random_points(box, 500, np.random.default_rng(8), spread=1.5)
     np.testing.assert_allclose(mesh.signed_distance(p), box.signed_distance(p), atol=1e-12)
     np.testing.assert_allclose(mesh.nearest_point(p), box.nearest_point(p), atol=1e-12)
@@ -291,10 +298,6 @@ def test_halfspace_separates(key, make):
 
 
 # ----------------------------------------------------------------------------- quadrature
-def exact_area(o) -> float:
-    return o.area
-
-
 @pytest.mark.parametrize("key,make", ALL, ids=[k for k, _ in ALL])
 @pytest.mark.parametrize("n", [7, 100, 1000])
 def test_quadrature_weights_points_normals(key, make, n):
@@ -302,7 +305,7 @@ def test_quadrature_weights_points_normals(key, make, n):
     bs = o.boundary_samples(n)
     assert bs.points.shape == bs.normals.shape == (len(bs.weights), o.dim)
     assert np.all(bs.weights > 0)
-    assert bs.area == pytest.approx(exact_area(o), rel=1e-12)
+    assert bs.area == pytest.approx(o.area, rel=1e-12)
     assert 0.3 * n <= len(bs.weights) <= 3 * n + 20
     np.testing.assert_allclose(o.signed_distance(bs.points), 0.0, atol=1e-12)
     np.testing.assert_allclose(bs.normals, o.gradient(bs.points), atol=1e-9)
@@ -315,8 +318,8 @@ def test_quadrature_exact_areas():
     assert cyl == pytest.approx(2 * np.pi * 3 + 2 * np.pi)
     cap = Capsule("k", [0, 0, 0], 0.5, 1.0).boundary_samples(50).area
     assert cap == pytest.approx(4 * np.pi * 0.5 + 4 * np.pi * 0.25)
-    assert rock3().boundary_samples(50).area == pytest.approx(
-        1.7**2 * __import__("trimesh").load(str(asset_path(ROCK))).area, rel=1e-6)
+    rock_area = trimesh.load(str(asset_path(ROCK))).area
+    assert rock3().boundary_samples(50).area == pytest.approx(1.7**2 * rock_area, rel=1e-12)
     assert Sphere("s", [0, 0], 2.0).boundary_samples(50).area == pytest.approx(4 * np.pi)
     assert Box("b", [0, 0], [1, 2]).boundary_samples(50).area == pytest.approx(12.0)
     assert Capsule("k", [0, 0], 0.5, 1.0).boundary_samples(50).area == pytest.approx(4 + np.pi)
@@ -484,3 +487,15 @@ def test_bounding_radius_contains_the_obstacle(key, make):
     o = make()
     pts = o.boundary_samples(2000).points
     assert np.linalg.norm(pts - o.center, axis=1).max() <= o.bounding_radius + 1e-12
+
+
+def test_moving_obstacle_and_mesh_paths():
+    o = Sphere("s", [0.0, 0.0], 1.0, velocity=[1.0, -2.0])
+    np.testing.assert_allclose(o.at_time(0.5).center, [0.5, -1.0])
+    a = ConvexMesh("a", ROCK, [0.0, 0.0, 0.0])  # a file name, looked up in assets/
+    b = from_config(cfg(kind="mesh", name="b", center=(0.0, 0.0, 0.0),
+                        file=str(asset_path(ROCK))), 3)[0]  # an absolute path
+    assert a.file == b.file == str(asset_path(ROCK))
+    np.testing.assert_allclose(a.center, 0.0, atol=1e-6)  # make_rock centres the hull
+    p = np.random.default_rng(12).normal(size=(20, 3))
+    np.testing.assert_allclose(a.signed_distance(p), b.signed_distance(p))

@@ -6,12 +6,12 @@ Build a scene's obstacles with :func:`obstacles_from_configs`; place them in MuJ
 :func:`mjcf_geom_spec`.
 """
 
+from mjformation.geometry.assets import ASSETS_DIR, asset_path
 from mjformation.geometry.base import BoundarySamples, Obstacle
 from mjformation.geometry.box import Box
 from mjformation.geometry.capsule import Capsule
 from mjformation.geometry.cylinder import Cylinder
-from mjformation.geometry.factory import (ASSETS_DIR, asset_path, from_config,
-                                          obstacles_from_configs)
+from mjformation.geometry.factory import from_config, obstacles_from_configs
 from mjformation.geometry.mesh import ConvexMesh
 from mjformation.geometry.mjcf import POINT_MARKER_RADIUS, mjcf_geom_spec
 from mjformation.geometry.point import PointObstacle

@@ -8,7 +8,7 @@ and a world point is x = center + R x_local. (scipy spells the same sequence ``"
 from __future__ import annotations
 
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation

@@ -101,7 +101,7 @@ def disc_rule(center: np.ndarray, normal: np.ndarray, e1: np.ndarray, e2: np.nda
     n_r = cells(radius, h)
     edges = np.linspace(0.0, radius, n_r + 1)
     pts, wts = [], []
-    for r0, r1 in zip(edges[:-1], edges[1:]):
+    for r0, r1 in zip(edges[:-1], edges[1:], strict=True):
         ring_area = np.pi * (r1**2 - r0**2)
         r_mid = 0.5 * (r0 + r1)
         n_t = cells(2.0 * np.pi * r_mid, h)
@@ -158,7 +158,7 @@ def polygon_rule(vertices: np.ndarray, h: float) -> Rule:
     """Per-edge midpoint rule on a counter-clockwise convex polygon (V, 2)."""
     nxt = np.roll(vertices, -1, axis=0)
     parts = []
-    for a, b in zip(vertices, nxt):
+    for a, b in zip(vertices, nxt, strict=True):
         e = b - a
         normal = np.array([e[1], -e[0]]) / np.linalg.norm(e)  # CCW: outward is edge turned -90
         parts.append(segment_rule(a, b, normal, h))

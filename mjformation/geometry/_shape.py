@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import copy
-from typing import ClassVar, Sequence
+from collections.abc import Sequence
+from typing import ClassVar
 
 import numpy as np
 
-from mjformation.geometry._frames import as_velocity, as_vector, positive
+from mjformation.geometry._frames import as_vector, as_velocity, positive
 from mjformation.geometry.base import Obstacle
 
 DEFAULT_HEIGHT = 2.0  # [units] extrusion height of a 2-D obstacle's scene geom
@@ -34,13 +35,13 @@ class Shape(Obstacle):
         self.margin = positive(margin, "margin", allow_zero=True)
         self.velocity = as_velocity(velocity, self.dim)
 
-    def translated(self, offset: np.ndarray) -> "Shape":
+    def translated(self, offset: np.ndarray) -> Shape:
         """A copy moved rigidly by offset (d,) [units]; self is unchanged."""
         new = copy.copy(self)
         new._shift(as_vector(offset, self.dim, "offset"))
         return new
 
-    def at_time(self, t: float) -> "Shape":
+    def at_time(self, t: float) -> Shape:
         """The obstacle at time t [s] for its constant velocity: translated(velocity * t)."""
         return self.translated(self.velocity * float(t))
 

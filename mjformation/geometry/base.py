@@ -74,7 +74,7 @@ class Obstacle(ABC):
         """About ``n_points`` quadrature points on the boundary (see BoundarySamples)."""
 
     @abstractmethod
-    def translated(self, offset: np.ndarray) -> "Obstacle":
+    def translated(self, offset: np.ndarray) -> Obstacle:
         """A copy moved by ``offset`` (d,) (for moving obstacles)."""
 
     @property

@@ -12,13 +12,20 @@ normal sign(q_k) e_k is the gradient. 3-D rotation: MuJoCo's intrinsic xyz ``eul
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from mjformation.geometry import _quadrature as quad
-from mjformation.geometry._frames import (as_points, as_vector, euler3, euler_to_matrix,
-                                          planar_matrix, planar_yaw, positive)
+from mjformation.geometry._frames import (
+    as_points,
+    as_vector,
+    euler3,
+    euler_to_matrix,
+    planar_matrix,
+    planar_yaw,
+    positive,
+)
 from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
 from mjformation.geometry.base import BoundarySamples
 

@@ -12,13 +12,21 @@ scenario schema, so the stadium is the xy cross-section of a capsule lying on th
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from mjformation.geometry import _quadrature as quad
-from mjformation.geometry._frames import (as_points, as_vector, euler3, euler_to_matrix,
-                                          planar_matrix, planar_yaw, positive, unit_rows)
+from mjformation.geometry._frames import (
+    as_points,
+    as_vector,
+    euler3,
+    euler_to_matrix,
+    planar_matrix,
+    planar_yaw,
+    positive,
+    unit_rows,
+)
 from mjformation.geometry._shape import Shape
 from mjformation.geometry.base import BoundarySamples
 

@@ -13,13 +13,19 @@ side (e_r >= e_z) or the nearer cap. 2-D: a vertical cylinder's xy cross-section
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from mjformation.geometry import _quadrature as quad
-from mjformation.geometry._frames import (as_points, as_vector, euler3, euler_to_matrix,
-                                          positive, unit_rows)
+from mjformation.geometry._frames import (
+    as_points,
+    as_vector,
+    euler3,
+    euler_to_matrix,
+    positive,
+    unit_rows,
+)
 from mjformation.geometry._shape import Shape
 from mjformation.geometry.base import BoundarySamples
 from mjformation.geometry.sphere import ball_distance, ball_gradient, ball_samples

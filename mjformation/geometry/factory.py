@@ -7,11 +7,10 @@ Bad values raise :class:`ScenarioError` naming the obstacle and the key.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-from typing import Iterable
+from collections.abc import Iterable
 
 from mjformation.errors import ScenarioError
+from mjformation.geometry.assets import asset_path, assets_dir
 from mjformation.geometry.base import Obstacle
 from mjformation.geometry.box import Box
 from mjformation.geometry.capsule import Capsule
@@ -21,26 +20,6 @@ from mjformation.geometry.point import PointObstacle
 from mjformation.geometry.sphere import Sphere
 from mjformation.geometry.trench import trench_walls
 from mjformation.scenario.schema import OBSTACLE_KINDS, ObstacleConfig
-
-#: The project's assets/ folder (mesh files); MJFORMATION_ASSETS overrides it.
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
-
-
-def assets_dir() -> Path:
-    return Path(os.environ.get("MJFORMATION_ASSETS", ASSETS_DIR))
-
-
-def asset_path(file: str | Path) -> Path:
-    """An asset file's absolute path: ``file`` itself if absolute, else under assets/.
-
-    Raises FileNotFoundError if it does not exist.
-    """
-    path = Path(file).expanduser()
-    if not path.is_absolute():
-        path = assets_dir() / path
-    if not path.is_file():
-        raise FileNotFoundError(f"no such asset file: {path}")
-    return path.resolve()
 
 
 def _key(cfg: ObstacleConfig, field: str = "") -> str:

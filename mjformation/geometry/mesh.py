@@ -11,18 +11,18 @@ points are exact for the hull (see :mod:`mjformation.geometry._polytope`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull
 
 from mjformation.geometry import _quadrature as quad
-from mjformation.geometry._frames import (as_points, as_vector, euler3, euler_to_matrix,
-                                          positive)
+from mjformation.geometry._frames import as_points, as_vector, euler3, euler_to_matrix, positive
 from mjformation.geometry._polytope import polytope_query
 from mjformation.geometry._shape import Shape
+from mjformation.geometry.assets import asset_path
 from mjformation.geometry.base import BoundarySamples
 
 
@@ -38,6 +38,7 @@ def load_vertices(file: str | Path) -> np.ndarray:
 class ConvexMesh(Shape):
     """Convex hull of ``vertices`` (V, 3) [file units], scaled, rotated and moved to ``center``.
 
+    vertices: an array, or a mesh file name (absolute or under assets/) loaded with trimesh.
     center: (d,) where the file's origin goes; in 2-D the scene places the mesh so that its
     lowest vertex rests on the floor (``base_height``). file: the source file, if any (for
     the scene builder). ``center`` (the property) is the hull's centroid, not the origin.
@@ -45,7 +46,8 @@ class ConvexMesh(Shape):
 
     kind = "mesh"
 
-    def __init__(self, name: str, vertices: np.ndarray, center: Sequence[float] | np.ndarray,
+    def __init__(self, name: str, vertices: np.ndarray | str | Path,
+                 center: Sequence[float] | np.ndarray,
                  scale: float = 1.0, euler_deg: Sequence[float] | np.ndarray | None = None,
                  margin: float = 0.0, velocity: Sequence[float] | np.ndarray | None = None,
                  file: str | Path | None = None):
@@ -55,6 +57,9 @@ class ConvexMesh(Shape):
         self.scale = positive(scale, "scale")
         self.euler_deg = self._frozen(euler3(euler_deg))
         self.rotation = self._frozen(euler_to_matrix(self.euler_deg))
+        if isinstance(vertices, (str, Path)):  # a mesh file: absolute or under assets/
+            file = asset_path(vertices)
+            vertices = load_vertices(file)
         self.file = None if file is None else str(file)
         v = np.asarray(vertices, dtype=float)
         if v.ndim != 2 or v.shape[1] != 3:
@@ -72,10 +77,11 @@ class ConvexMesh(Shape):
     def from_file(cls, name: str, file: str | Path, center: Sequence[float] | np.ndarray,
                   scale: float = 1.0, euler_deg: Sequence[float] | np.ndarray | None = None,
                   margin: float = 0.0,
-                  velocity: Sequence[float] | np.ndarray | None = None) -> "ConvexMesh":
-        """Load the vertices of ``file`` with trimesh and build the obstacle."""
-        return cls(name, load_vertices(file), center, scale, euler_deg, margin, velocity,
-                   file=Path(file).resolve())
+                  velocity: Sequence[float] | np.ndarray | None = None) -> ConvexMesh:
+        """Load the vertices of ``file`` (absolute, or relative to assets/) with trimesh."""
+        path = asset_path(file)
+        return cls(name, load_vertices(path), center, scale, euler_deg, margin, velocity,
+                   file=path)
 
     def _build_polyhedron(self, world: np.ndarray) -> None:
         hull = trimesh.convex.convex_hull(world)
@@ -115,6 +121,11 @@ class ConvexMesh(Shape):
 
     def gradient(self, p: np.ndarray) -> np.ndarray:
         return self._query(p)[2]
+
+    def halfspace(self, p: np.ndarray, inflate: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`Obstacle.halfspace`, from one polytope query instead of two."""
+        _, q, n = self._query(p)
+        return n, np.einsum("md,md->m", n, q) + inflate
 
     def boundary_samples(self, n_points: int) -> BoundarySamples:
         """3-D: centroids of the uniformly subdivided hull triangles, weights = their areas;

@@ -9,7 +9,7 @@ With radius 0 the boundary has zero measure: ``boundary_samples`` is the centre 
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

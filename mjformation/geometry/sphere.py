@@ -8,7 +8,7 @@ what the scene builder places (see :func:`mjformation.geometry.mjcf.mjcf_geom_sp
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

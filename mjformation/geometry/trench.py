@@ -6,12 +6,14 @@ normal n (2-D: u turned +90 deg; 3-D: the horizontal e_z x u / |e_z x u|), the w
     c +/- (gap / 2 + wall_thickness / 2) n
 
 ("left" is +n, on the left of a traveller going along u), each wall a box of half sizes
-(wall_length / 2, wall_thickness / 2, height / 2) in its frame (u, n, u x n).
+(wall_length / 2, wall_thickness / 2, height / 2) in its frame (u, n, u x n). In 3-D the walls
+are centred on ``center`` (give it z = height / 2 to stand them on the floor); in 2-D they are
+rectangles whose scene boxes stand on the floor.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

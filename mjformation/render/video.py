@@ -4,9 +4,9 @@ Per frame (:meth:`VideoRecorder.capture`): the slot markers' mocap bodies are mo
 current slots, ``mujoco.Renderer.update_scene`` fills the scene from the model, then overlay
 geoms are appended to ``renderer.scene`` (so MuJoCo draws them with the same lighting and depth
 test): agent trails as connectors between the agents' last ``render.trail`` frame positions
-(alpha fading linearly from 0 to 0.8 along the trail; GL lines in the ``fast`` preset, capsules
-in ``pretty``: with a software GL 300 blended capsules cost about 80 ms a frame, 300 lines about
-3 ms), formation links as thin opaque capsules. The
+(alpha fading linearly from 0 to 0.8 along the trail), drawn as GL lines rather than capsules:
+with the software GL (llvmpipe) 300 blended capsules cost about 80 ms a frame (fast preset) and
+200 ms (pretty), 300 lines about 3 ms. Formation links are thin opaque capsules. The
 caption is drawn with PIL into the image afterwards. Frames are piped to ffmpeg (mediapy) as
 they come, so memory stays bounded for long runs; :meth:`VideoRecorder.save` finishes the file.
 
@@ -30,8 +30,7 @@ from mjformation.scenario.schema import CAMERAS, RenderConfig
 from mjformation.scene.builder import Scene
 
 TRAIL_ALPHA = 0.8  # alpha of the newest trail segment
-TRAIL_LINE_PX = 3.0  # fast preset: trail line width [px]
-TRAIL_WIDTH = 0.15  # pretty preset: trail capsule radius / agent radius
+TRAIL_LINE_PX = 3.0  # trail line width [px] at 480 px image height
 LINK_WIDTH = 0.08  # link capsule radius / agent radius
 LINK_RGBA = np.array([0.3, 0.3, 0.35, 1.0], np.float32)  # opaque: half the cost of blended
 FOLLOW_ELEVATION = -60.0  # [deg]
@@ -136,6 +135,7 @@ class VideoRecorder:
             mujoco.mjv_initGeom(g, kind, size, starts[k], self._eye9, rgba[k])
             mujoco.mjv_connector(g, kind, width, starts[k], ends[k])
             g.category = mujoco.mjtCatBit.mjCAT_DECOR
+            g.castshadow = False
         scn.ngeom = k0 + count
 
     def _draw_trails(self) -> None:
@@ -145,12 +145,9 @@ class VideoRecorder:
         order = (self._trail_head - m + np.arange(m)) % self._trail_len  # oldest first
         pts = self._trail[order]  # (m, N, 3)
         rgba = self._trail_rgba[-(m - 1):]  # newest segments get the highest alpha
-        if self.scene.quality == "pretty":
-            kind, width = mujoco.mjtGeom.mjGEOM_CAPSULE, TRAIL_WIDTH * self._agent_radius
-        else:
-            kind, width = mujoco.mjtGeom.mjGEOM_LINE, TRAIL_LINE_PX
-        self._add_connectors(kind, width, pts[:-1].reshape(-1, 3), pts[1:].reshape(-1, 3),
-                             rgba.reshape(-1, 4))
+        width = TRAIL_LINE_PX * max(self.cfg.height / 480.0, 1.0)
+        self._add_connectors(mujoco.mjtGeom.mjGEOM_LINE, width, pts[:-1].reshape(-1, 3),
+                             pts[1:].reshape(-1, 3), rgba.reshape(-1, 4))
 
     def _draw_links(self, positions: np.ndarray, links: Sequence[tuple[int, int]]) -> None:
         if not len(links):

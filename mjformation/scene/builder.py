@@ -175,20 +175,31 @@ def _camera_xyaxes(forward: np.ndarray) -> list[float]:
 
 def _add_obstacle_geom(parent: Any, root: mjcf.RootElement, name: str, spec: GeomSpec,
                        at_origin: bool) -> None:
+    """One obstacle geom from its spec; orientation from ``quat`` if given, else ``euler``."""
     kind = spec["type"]
+    collides = bool(spec.get("contact", True))
     attrs: dict[str, Any] = {
-        "name": name, "type": kind, "euler": list(spec.get("euler", (0.0, 0.0, 0.0))),
-        "pos": [0.0, 0.0, 0.0] if at_origin else list(spec["pos"]),
-        "rgba": list(OBSTACLE_RGBA), "contype": OBSTACLE_CONTYPE,
-        "conaffinity": OBSTACLE_CONAFFINITY, "condim": 1, "margin": 0.0, "group": 0,
+        "name": name, "type": kind,
+        "pos": [0.0, 0.0, 0.0] if at_origin else [float(x) for x in spec["pos"]],
+        "rgba": list(OBSTACLE_RGBA), "condim": 1, "margin": 0.0, "group": 0,
+        "contype": OBSTACLE_CONTYPE if collides else 0,
+        "conaffinity": OBSTACLE_CONAFFINITY if collides else 0,
     }
+    if spec.get("quat") is not None:
+        attrs["quat"] = [float(q) for q in spec["quat"]]
+    else:
+        attrs["euler"] = [float(a) for a in spec.get("euler", (0.0, 0.0, 0.0))]
     if kind == "mesh":
         scale = float(spec.get("mesh_scale", 1.0) or 1.0)
-        root.asset.add("mesh", name=f"{name}_mesh", file=str(spec["mesh_file"]),
-                       scale=[scale] * 3)
+        mesh: dict[str, Any] = {"name": f"{name}_mesh", "scale": [scale] * 3}
+        if spec.get("mesh_file"):
+            mesh["file"] = str(spec["mesh_file"])
+        else:  # vertices only: MuJoCo meshes them as their convex hull
+            mesh["vertex"] = np.asarray(spec["mesh_vertices"], float).reshape(-1).tolist()
+        root.asset.add("mesh", **mesh)
         attrs["mesh"] = f"{name}_mesh"
     else:
-        attrs["size"] = list(spec["size"])
+        attrs["size"] = [float(x) for x in spec["size"]]
     parent.add("geom", **attrs)
 
 

@@ -207,6 +207,7 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
         result.files = write_outputs(result, scenario, obstacles, Path(out_dir), want_video,
                                      plots=plots, supervisor=supervisor)
     if isinstance(error, (PhysicsError, KeyboardInterrupt)):
+        error.result = result  # callers that catch it still get the partial run
         raise error
     if error is not None and not isinstance(error, MjformationError):
         raise error

@@ -1,0 +1,140 @@
+"""CLI sub-commands over the campaign machinery: ``compare``, ``sweep``, ``campaign``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from mjformation.campaign.executors import EXECUTORS
+
+
+def _executor_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="serial, local (process pool, default) or ray")
+    p.add_argument("--workers", type=int, help="worker processes / Ray CPUs (default: cores)")
+    p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
+    p.add_argument("--resume", action="store_true", help="keep finished runs, run the rest")
+    p.add_argument("--seed", type=int, default=0, help="campaign seed")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def add_compare(sub) -> None:
+    from mjformation.campaign.compare import OBSTACLE_SETS, PRESETS, ROWS, TRAJECTORIES
+
+    p = sub.add_parser("compare", help="the thesis comparison grid (LQR, CLF-CBF, MPC h=1/10)")
+    p.add_argument("--preset", choices=PRESETS, default="thesis")
+    p.add_argument("--out", help="results folder (default results/compare-<preset>)")
+    p.add_argument("--trajectories", nargs="+", choices=TRAJECTORIES, default=TRAJECTORIES)
+    p.add_argument("--obstacles", nargs="+", choices=OBSTACLE_SETS, default=OBSTACLE_SETS)
+    p.add_argument("--rows", nargs="+", choices=ROWS, default=ROWS, metavar="ROW",
+                   help=f"controller rows: {', '.join(repr(r) for r in ROWS)}")
+    p.add_argument("--plant", choices=("linear", "mujoco"))
+    p.add_argument("--video", action="store_true", help="render every run's video")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    _executor_args(p)
+
+
+def add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="a grid over scenario keys, a metric per point")
+    p.add_argument("file", help="scenario file or built-in name")
+    p.add_argument("--grid", action="append", required=True, metavar="KEY=V1,V2,...",
+                   help="one axis of the grid (repeatable)")
+    p.add_argument("--metric", default="hinf_index", help="metric (dotted path in metrics.json)")
+    p.add_argument("--controller")
+    p.add_argument("--plant", choices=("linear", "mujoco"))
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", help="results folder (default results/sweep-<scenario>)")
+    _executor_args(p)
+
+
+def add_campaign(sub) -> None:
+    p = sub.add_parser("campaign", help="run a campaign file (a base scenario plus a grid/list)")
+    p.add_argument("file")
+    p.add_argument("--out", help="results folder (default results/<campaign name>)")
+    _executor_args(p)
+
+
+def _report(result, out: Path, files) -> int:
+    n = len(result.specs)
+    print(f"{len(result.records)}/{n} runs recorded in {out}/ ({result.ran} ran now, "
+          f"{result.skipped} already there)")
+    for f in files:
+        print(f"  {f}")
+    for r in result.failures:
+        print(f"  FAILED {r['spec'].get('label') or r['key']}: {r.get('error', '')}",
+              file=sys.stderr)
+    if result.lost:
+        print(f"  {len(result.lost)} runs lost with their worker; --resume runs them",
+              file=sys.stderr)
+    if result.interrupted:
+        print("mjformation: interrupted; finished runs are kept, --resume runs the rest",
+              file=sys.stderr)
+        return 130
+    return 1 if (result.failures or result.lost) else 0
+
+
+def cmd_compare(args) -> int:
+    from mjformation.campaign.compare import compare_specs, write_compare
+    from mjformation.campaign.grid import validate_specs
+    from mjformation.campaign.runner import run_campaign
+
+    specs = compare_specs(args.preset, args.trajectories, args.obstacles, args.rows, args.plant,
+                          args.video, args.overrides)
+    validate_specs(specs)
+    out = Path(args.out or f"results/compare-{args.preset}")
+    result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
+                          args.seed, progress=not args.quiet)
+    files = write_compare(result.records, out, args.preset) if result.records else []
+    md = out / "results.md"
+    if md.is_file():
+        print(md.read_text())
+    return _report(result, out, files)
+
+
+def cmd_sweep(args) -> int:
+    from mjformation.campaign.grid import (
+        grid_specs,
+        parse_grid_args,
+        resolve_scenario,
+        validate_specs,
+    )
+    from mjformation.campaign.runner import run_campaign
+    from mjformation.campaign.sweep import write_sweep
+
+    grid = parse_grid_args(args.grid)
+    scenario = resolve_scenario(args.file)
+    specs = grid_specs(scenario, grid, [args.controller], [args.plant], args.overrides)
+    validate_specs(specs)
+    out = Path(args.out or f"results/sweep-{Path(scenario).stem}")
+    result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
+                          args.seed, progress=not args.quiet)
+    files = write_sweep(result.records, grid, args.metric, out) if result.records else []
+    md = out / "results.md"
+    if md.is_file():
+        print(md.read_text())
+    return _report(result, out, files)
+
+
+def cmd_campaign(args) -> int:
+    from mjformation.campaign.grid import load_campaign
+    from mjformation.campaign.runner import run_campaign
+    from mjformation.campaign.tables import flatten, write_tables
+
+    raw, specs = load_campaign(args.file)
+    name = raw.get("name") or Path(args.file).stem
+    out = Path(args.out or f"results/{name}")
+    seed = raw.get("seed", args.seed)
+    result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
+                          seed, progress=not args.quiet)
+    rows = [flatten(r) for r in result.records]
+    keys = list((raw.get("grid") or {}).keys())
+    cols = ["label", *keys, "controller", "plant", "status", "formation_error_mean", "energy",
+            "distance", "min_obstacle_clearance", "contacts_agent_obstacle", "time_s"]
+    files = write_tables(rows, out, cols, title=f"campaign {name}") if rows else []
+    return _report(result, out, files)
+
+
+PARSERS = [add_compare, add_sweep, add_campaign]
+COMMANDS = {"compare": cmd_compare, "sweep": cmd_sweep, "campaign": cmd_campaign}

@@ -1,0 +1,124 @@
+"""``mjformation compare``: the thesis' comparison grid, as a campaign.
+
+Grid: trajectory (straight, wave, shifting wave) x obstacle set (none, one, many) x controller
+row (LQR without obstacles only, CLF-CBF, MPC h=1, MPC h=10) = 30 runs, plus, in the default
+preset, the 3-D scenario.
+
+* ``thesis``: the thesis-faithful variants on the linear plant, started as the thesis did
+  (CLF and MPC at the origin, LQR from a uniform random state in [0, 1)); the table puts the
+  thesis' own numbers beside ours with our/their ratios.
+* ``default``: the default controllers on the MuJoCo plant from a safe start (agents on a
+  circle of radius 2), plus ``helix_3d``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+from mjformation.campaign.grid import resolve_scenario
+from mjformation.campaign.spec import RunSpec
+from mjformation.campaign.thesis_results import RANDOM_ROWS, THESIS
+
+TRAJECTORIES = ("straight", "wave", "shifting_wave")
+OBSTACLE_SETS = ("none", "one", "many")
+ROWS = ("LQR", "CLF-CBF", "MPC h=1", "MPC h=10")
+
+# row -> (controller name, overrides) per preset
+_THESIS_ROWS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "LQR": ("lqr", ("lqr.thesis=true", "agents.initial.kind=random", "agents.initial.low=0",
+                    "agents.initial.high=1", "agents.initial.random_velocities=true",
+                    "agents.initial.allow_overlap=true")),
+    "CLF-CBF": ("clf_cbf_thesis", ("agents.initial.kind=origin",)),
+    "MPC h=1": ("mpc_thesis", ("agents.initial.kind=origin", "mpc_thesis.horizon=1")),
+    "MPC h=10": ("mpc_thesis", ("agents.initial.kind=origin", "mpc_thesis.horizon=10")),
+}
+_DEFAULT_ROWS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "LQR": ("lqr", ()),
+    "CLF-CBF": ("clf_cbf", ()),
+    "MPC h=1": ("mpc", ("mpc.horizon=1",)),
+    "MPC h=10": ("mpc", ("mpc.horizon=10",)),
+}
+PRESETS = ("thesis", "default")
+
+
+def compare_specs(preset: str, trajectories: Sequence[str] = TRAJECTORIES,
+                  obstacle_sets: Sequence[str] = OBSTACLE_SETS, rows: Sequence[str] = ROWS,
+                  plant: str | None = None, video: bool = False,
+                  extra_overrides: Sequence[str] = ()) -> list[RunSpec]:
+    """The run specs of a compare preset (optionally restricted)."""
+    table = _THESIS_ROWS if preset == "thesis" else _DEFAULT_ROWS
+    plant = plant or ("linear" if preset == "thesis" else "mujoco")
+    specs = []
+    for traj in trajectories:
+        for obs in obstacle_sets:
+            for row in rows:
+                if row == "LQR" and obs != "none":
+                    continue  # LQR ignores obstacles: the thesis runs it without them
+                ctrl, ov = table[row]
+                scenario = resolve_scenario(f"{traj}_{obs}")
+                tags = {"trajectory": traj, "obstacles": obs, "row": row, "preset": preset}
+                specs.append(RunSpec(scenario=scenario, overrides=tuple(ov) + tuple(
+                    extra_overrides), controller=ctrl, plant=plant, seed=0, video=video,
+                    label=f"{traj}/{obs}/{row}", tags=tags))
+    if preset == "default" and tuple(trajectories) == TRAJECTORIES:
+        for row in ("CLF-CBF", "MPC h=10"):
+            ctrl, ov = _DEFAULT_ROWS[row]
+            specs.append(RunSpec(scenario=resolve_scenario("helix_3d"), overrides=tuple(ov)
+                                 + tuple(extra_overrides), controller=ctrl, plant=plant, seed=0,
+                                 video=video, label=f"helix_3d/{row}",
+                                 tags={"trajectory": "helix_3d", "obstacles": "spheres+boxes",
+                                       "row": row, "preset": preset}))
+    return specs
+
+
+def add_thesis_columns(rows: list[dict[str, Any]]) -> None:
+    """Put the thesis' time / distance / energy and our/their ratios beside each row."""
+    for r in rows:
+        ref = THESIS.get((r.get("obstacles"), r.get("trajectory"), r.get("row")))
+        if ref is None:
+            continue
+        t, dist, energy = ref
+        r["thesis_time_s"], r["thesis_distance"], r["thesis_energy"] = t, dist, energy
+        if r.get("distance") is not None:
+            r["distance_ratio"] = r["distance"] / dist
+            r["energy_ratio"] = r["energy"] / energy
+            r["speedup"] = t / r["time_s"] if r.get("time_s") else None
+            tol = 0.10 if r["row"] in RANDOM_ROWS else 0.05
+            r["tolerance"] = tol
+            r["within_tolerance"] = bool(abs(r["distance_ratio"] - 1) <= tol
+                                         and abs(r["energy_ratio"] - 1) <= tol)
+
+
+TABLE_COLUMNS = ("trajectory", "obstacles", "row", "status", "time_s", "formation_error_mean",
+                 "distance", "energy", "min_obstacle_clearance", "min_agent_distance",
+                 "contacts_agent_obstacle", "contacts_agent_agent", "controller_median_ms",
+                 "fallbacks")
+THESIS_COLUMNS = ("trajectory", "obstacles", "row", "status", "time_s", "thesis_time_s",
+                  "speedup", "distance", "thesis_distance", "distance_ratio", "energy",
+                  "thesis_energy", "energy_ratio", "within_tolerance", "formation_error_mean",
+                  "min_obstacle_clearance")
+
+
+def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list[Path]:
+    from mjformation.campaign.tables import bar_charts, flatten, write_tables
+
+    rows = [flatten(r) for r in records]
+    order = {(t, o, w): i for i, (t, o, w) in enumerate(
+        (t, o, w) for t in TRAJECTORIES + ("helix_3d",) for o in OBSTACLE_SETS +
+        ("spheres+boxes",) for w in ROWS)}
+    rows.sort(key=lambda r: order.get((r.get("trajectory"), r.get("obstacles"), r.get("row")),
+                                      1 << 30))
+    if preset == "thesis":
+        add_thesis_columns(rows)
+    cols = THESIS_COLUMNS if preset == "thesis" else TABLE_COLUMNS
+    files = write_tables(rows, out, cols, title=f"mjformation compare --preset {preset}")
+    for obs in OBSTACLE_SETS:
+        sub = [r for r in rows if r.get("obstacles") == obs and r.get("status") == "ok"]
+        if sub:
+            files += bar_charts(sub, out, "trajectory", "row",
+                                [("time_s", "time [s]"),
+                                 ("formation_error_mean", "mean formation error"),
+                                 ("distance", "units travelled"), ("energy", "energy")],
+                                prefix=f"bars_{obs}")
+    return files

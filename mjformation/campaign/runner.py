@@ -1,0 +1,100 @@
+"""Run a campaign: the specs missing from the store, on an executor, with a live bar.
+
+Each record is written to the store the moment its run finishes, so Ctrl-C, a killed worker or
+a lost node loses only the runs in flight; ``resume=True`` skips every spec with a record.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from mjformation.campaign.executors import make_executor
+from mjformation.campaign.spec import RunSpec
+from mjformation.campaign.store import ResultStore
+from mjformation.errors import ScenarioError
+
+
+@dataclass
+class CampaignResult:
+    """records: one per spec that has a record (in spec order); ran: how many ran now;
+    skipped: already in the store; lost: runs whose worker died (no record, re-run on resume);
+    interrupted: stopped by Ctrl-C."""
+
+    root: Path
+    specs: list[RunSpec]
+    records: list[dict[str, Any]]
+    ran: int = 0
+    skipped: int = 0
+    lost: list[str] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def failures(self) -> list[dict[str, Any]]:
+        return [r for r in self.records if r.get("status") != "ok"]
+
+
+def run_campaign(specs: Sequence[RunSpec], root: str | Path, executor: str = "local",
+                 workers: int | None = None, address: str | None = None, resume: bool = False,
+                 campaign_seed: int = 0, progress: bool = True, rerun_failed: bool = True,
+                 ) -> CampaignResult:
+    """Run ``specs`` into the store at ``root`` and return every record.
+
+    Without ``resume`` the store must hold no record of these specs (a fresh campaign folder),
+    so that a result never silently mixes two campaigns; with it, finished runs are kept.
+    """
+    root = Path(root)
+    store = ResultStore(root)
+    specs = [s.with_seed(campaign_seed) for s in specs]
+    keys = [s.key for s in specs]
+    if len(set(keys)) != len(keys):
+        dup = next(k for k in keys if keys.count(k) > 1)
+        raise ScenarioError("two runs of the campaign are identical", str(root), "run key", dup)
+    (root / "campaign.json").write_text(json.dumps(
+        {"seed": campaign_seed, "executor": executor, "specs": [s.to_dict() for s in specs]},
+        indent=1))
+    done = {k for k in keys if store.has(k, include_failed=not rerun_failed)}
+    if done and not resume:
+        raise ScenarioError(f"the folder already holds {len(done)} of these runs; use --resume "
+                            "to keep them, or another --out folder", str(root), "--out")
+    todo = [s for s in specs if s.key not in done]
+    result = CampaignResult(root, specs, [], skipped=len(done))
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc=f"campaign ({executor})", unit="run",
+                   dynamic_ncols=True)
+    failed = 0
+    ex = make_executor(executor, str(root / "runs"), workers, address) if todo else None
+    t0 = time.perf_counter()
+    try:
+        if ex is not None:
+            for spec_dict, record in ex.imap([s.to_dict() for s in todo]):
+                if record is None:
+                    result.lost.append(RunSpec.from_dict(spec_dict).key)
+                else:
+                    store.put(record)
+                    result.ran += 1
+                    failed += record.get("status") != "ok"
+                if bar is not None:
+                    bar.set_postfix(done=result.ran, failed=failed, lost=len(result.lost),
+                                    running=ex.running, refresh=False)
+                    bar.update(1)
+    except KeyboardInterrupt:
+        result.interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+        if ex is not None:
+            ex.close()
+    result.records = [store.get(k) for k in keys if store.has(k)]
+    (root / "summary.json").write_text(json.dumps({
+        "runs": len(specs), "recorded": len(result.records), "ran_now": result.ran,
+        "skipped": result.skipped, "failed": [r["key"] for r in result.failures],
+        "lost": result.lost, "interrupted": result.interrupted,
+        "wall_time_s": time.perf_counter() - t0}, indent=1))
+    return result

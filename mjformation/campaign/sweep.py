@@ -1,0 +1,88 @@
+"""``mjformation sweep``: a grid over scenario keys, with the chosen metric per point as a
+table and a heat map (two keys) or curves (one key, or more keys: one curve per combination of
+the others). The paper's Fig. 5 is ``--grid hinf.rho=... --grid hinf.delta=...`` on the
+H-infinity index."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+from mjformation.campaign.tables import flatten, lookup, write_tables
+
+
+def write_sweep(records: list[dict[str, Any]], grid: dict[str, list[Any]], metric: str,
+                out: Path, title: str = "") -> list[Path]:
+    rows = []
+    for rec in records:
+        row = flatten(rec, extra=[metric])
+        row[metric] = lookup(rec.get("metrics"), metric)
+        rows.append(row)
+    keys = list(grid)
+    cols = keys + ["status", metric, "formation_error_mean", "min_obstacle_clearance",
+                   "contacts_agent_obstacle"]
+    files = write_tables(rows, out, cols, title=title or f"sweep of {metric}")
+    files += plot_sweep(rows, grid, metric, out)
+    return files
+
+
+def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metric: str,
+               out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    keys = list(grid)
+
+    def value(**coords):
+        for r in rows:
+            if all(r.get(k) == v for k, v in coords.items()):
+                v = r.get(metric)
+                return np.nan if v is None else float(v)
+        return np.nan
+
+    path = out / f"sweep_{metric.replace('.', '_')}.png"
+    if len(keys) == 2:
+        a, b = keys
+        Z = np.array([[value(**{a: va, b: vb}) for va in grid[a]] for vb in grid[b]])
+        fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+        im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis")
+        ax.set_xticks(range(len(grid[a])), [str(v) for v in grid[a]])
+        ax.set_yticks(range(len(grid[b])), [str(v) for v in grid[b]])
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+        for i in range(Z.shape[0]):
+            for j in range(Z.shape[1]):
+                ax.text(j, i, f"{Z[i, j]:.3g}", ha="center", va="center", color="w", fontsize=8)
+        fig.colorbar(im, ax=ax, label=metric)
+        for i, vb in enumerate(grid[b]):
+            ax2.plot([float(v) for v in grid[a]], Z[i], "o-", label=f"{b}={vb}")
+        ax2.set_xlabel(a)
+        ax2.set_ylabel(metric)
+        ax2.legend(fontsize=8)
+        ax2.grid(alpha=0.3)
+    else:
+        fig, ax2 = plt.subplots(figsize=(6, 4))
+        a = keys[0]
+        others = keys[1:]
+        import itertools
+
+        for combo in itertools.product(*(grid[k] for k in others)):
+            fixed = dict(zip(others, combo))
+            ys = [value(**{a: va}, **fixed) for va in grid[a]]
+            lab = ", ".join(f"{k}={v}" for k, v in fixed.items()) or metric
+            try:
+                xs = [float(v) for v in grid[a]]
+            except (TypeError, ValueError):
+                xs = list(range(len(grid[a])))
+            ax2.plot(xs, ys, "o-", label=lab)
+        ax2.set_xlabel(a)
+        ax2.set_ylabel(metric)
+        ax2.legend(fontsize=8)
+        ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]

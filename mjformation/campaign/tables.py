@@ -1,0 +1,134 @@
+"""Results tables and charts of a campaign: results.csv, results.json, results.md, PNG bars.
+
+Rows are records flattened to the columns readers compare (tags first, then metrics).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+METRIC_COLUMNS = (
+    ("time_s", lambda m: m["wall_time_s"]),
+    ("formation_error_mean", lambda m: m["formation_error"]["mean"]),
+    ("formation_error_final", lambda m: m["formation_error"]["final"]),
+    ("distance", lambda m: m["distance"]),
+    ("energy", lambda m: m["energy"]),
+    ("path_length_sum", lambda m: sum(m["path_length"])),
+    ("min_obstacle_clearance", lambda m: m["min_obstacle_clearance"]),
+    ("min_agent_distance", lambda m: m["min_agent_distance"]),
+    ("contacts_agent_obstacle", lambda m: m["contacts"]["agent_obstacle"]),
+    ("contacts_agent_agent", lambda m: m["contacts"]["agent_agent"]),
+    ("controller_median_ms", lambda m: m["controller_time"]["median_s"] * 1e3),
+    ("fallbacks", lambda m: m["solver"]["fallbacks"]),
+    ("relaxed", lambda m: m["solver"].get("relaxed", 0)),
+    ("max_slack", lambda m: m["solver"]["max_slack"]),
+    ("hinf_index", lambda m: m.get("hinf_index")),
+    ("rho_min", lambda m: m.get("rho_min")),
+)
+
+
+def flatten(record: dict[str, Any], extra: Iterable[str] = ()) -> dict[str, Any]:
+    """One table row of a record: key, label, tags, status, metric columns."""
+    spec = record["spec"]
+    row: dict[str, Any] = {"key": record["key"], "label": spec.get("label", "")}
+    row.update(spec.get("tags", {}))
+    row["controller"] = row.get("controller") or spec.get("controller") or \
+        record.get("metrics", {}).get("controller", "")
+    row["plant"] = spec.get("plant") or record.get("metrics", {}).get("plant", "")
+    row["status"] = record.get("status")
+    m = record.get("metrics")
+    for name, get in METRIC_COLUMNS:
+        try:
+            row[name] = get(m) if m else None
+        except (KeyError, TypeError):
+            row[name] = None
+    for path in extra:
+        row[path] = lookup(m, path) if m else None
+    row["error"] = record.get("error", "")
+    return row
+
+
+def lookup(d: Any, path: str) -> Any:
+    for part in path.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return None
+        d = d[part]
+    return d
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(c)) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(rows: Sequence[dict[str, Any]], out: Path, columns: Sequence[str],
+                 title: str = "") -> list[Path]:
+    """results.csv (all columns), results.json, results.md (``columns``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    all_cols: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in all_cols:
+                all_cols.append(k)
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=all_cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k) for k in all_cols})
+    (out / "results.json").write_text(json.dumps(list(rows), indent=1, default=str))
+    md = (f"# {title}\n\n" if title else "") + markdown_table(rows, columns)
+    (out / "results.md").write_text(md)
+    return [out / "results.csv", out / "results.json", out / "results.md"]
+
+
+def bar_charts(rows: Sequence[dict[str, Any]], out: Path, group: str, series: str,
+               metrics: Sequence[tuple[str, str]], prefix: str = "bars") -> list[Path]:
+    """One PNG per metric: bars of ``metric`` per ``group`` value, one bar per ``series`` value
+    (the thesis' Figures 4.13-4.16 are group = trajectory, series = controller)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    groups = list(dict.fromkeys(str(r.get(group)) for r in rows))
+    names = list(dict.fromkeys(str(r.get(series)) for r in rows))
+    files = []
+    width = 0.8 / max(len(names), 1)
+    for metric, label in metrics:
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        for j, s in enumerate(names):
+            vals = []
+            for g in groups:
+                hit = [r.get(metric) for r in rows if str(r.get(group)) == g
+                       and str(r.get(series)) == s]
+                v = hit[0] if hit else None
+                vals.append(np.nan if v is None else float(v))
+            ax.bar(np.arange(len(groups)) + (j - (len(names) - 1) / 2) * width, vals, width,
+                   label=s)
+        ax.set_xticks(np.arange(len(groups)), groups)
+        ax.set_ylabel(label)
+        ax.legend(fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        path = out / f"{prefix}_{metric}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+    return files

@@ -1,0 +1,61 @@
+"""What a worker does with one RunSpec: run it and return a record (never raise).
+
+This is the only function the executors ship to other processes or Ray workers, so it imports
+what it needs inside and returns plain JSON-able data.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+# Metrics that measure the machine, not the run: left out of determinism comparisons.
+TIMING_KEYS = ("controller_time", "wall_time_s", "real_time_factor")
+
+
+def execute_spec(spec_dict: dict[str, Any], run_dir: str | None = None) -> dict[str, Any]:
+    """Run one spec; return {key, spec, status ok|failed, metrics, error, ...}."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from mjformation.campaign.spec import RunSpec
+    from mjformation.campaign.store import versions
+    from mjformation.errors import PhysicsError
+    from mjformation.scenario.load import load_scenario
+    from mjformation.sim.loop import run
+
+    spec = RunSpec.from_dict(spec_dict)
+    record: dict[str, Any] = {"key": spec.key, "spec": spec.to_dict(), "versions": versions(),
+                              "started_at": time.time()}
+    t0 = time.perf_counter()
+    try:
+        overrides = spec.all_overrides()
+        if spec.controller:
+            overrides.append(f"controller={spec.controller}")
+        if spec.plant:
+            overrides.append(f"sim.plant={spec.plant}")
+        sc = load_scenario(spec.scenario, overrides)
+        out = Path(run_dir) / spec.key if (run_dir and spec.video) else None
+        try:
+            result = run(sc, out_dir=out, video=spec.video, plots=spec.video)
+        except PhysicsError as exc:  # keep the partial run's metrics
+            result = exc.result
+        traj = result.trajectory
+        record["metrics"] = result.metrics
+        record["trajectory_sha256"] = hashlib.sha256(
+            traj.positions.tobytes() + traj.commands.tobytes()).hexdigest()
+        record["status"] = "ok" if result.metrics["termination"] == "completed" else "failed"
+        if record["status"] == "failed":
+            record["error"] = result.metrics.get("message", "")
+        if out is not None:
+            record["run_dir"] = str(out)
+    except Exception as exc:  # a failing run is data; the campaign goes on
+        record["status"] = "failed"
+        record["error"] = f"{type(exc).__name__}: {exc}"
+        record["traceback"] = traceback.format_exc()
+    record["wall_time_s"] = time.perf_counter() - t0
+    record["finished_at"] = time.time()
+    return record

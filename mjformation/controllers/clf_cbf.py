@@ -1,0 +1,557 @@
+"""CLF-CBF quadratic program with discrete-time high-order barriers (the project's default).
+
+One QP per control step over all agents' accelerations u (N d,) and a CLF slack s:
+
+    minimise   |u - u_nom|^2 + p_s s^2          (objective "nominal"; "min_norm": |u|^2)
+    subject to CLF row, input/velocity box, obstacle CBF rows, agent-agent CBF rows.
+
+Model (per axis, exact ZOH): p+ = a00 p + a01 v + b0 u, v+ = a10 p + a11 v + b1 u.
+
+**Nominal input and CLF.** Tracking error e = x - r per agent, x = [p; v], r the slot. With the
+reference propagated by its own acceleration a_ref (r+ = A r + B a_ref) the error obeys
+e+ = A e + B (u - a_ref). V(e) = sum_i e_i' P e_i with P the per-axis DARE solution for
+Q = diag(q_p, q_v), R = r_u (LQR gain K); u_nom = a_ref - K e. The decrease condition
+V(e+) <= (1 - alpha) V(e) + s is quadratic in u; it is made a linear row by the first-order
+Taylor expansion of V(e+(u)) at u = u_nom:
+
+    V(e+) ~ V_nom + g' (u - u_nom),  V_nom = V((A - B K) e),  g = 2 B' P (A - B K) e,
+    row:   (g' u - s) / nu <= ((1 - alpha) V(e) - V_nom + g' u_nom) / nu,  nu = max(V(e), 1).
+
+It is exact at u_nom and, V being convex in u, a lower bound elsewhere (the error is
+(u - u_nom)' B'PB (u - u_nom), small because the cost keeps u near u_nom). alpha =
+``clf_decay`` * alpha_lqr with alpha_lqr = lambda_min(P^-1 (Q + K'RK)) the decrease LQR itself
+guarantees, so u_nom satisfies the row and the slack is only used when barriers push u away.
+
+**Barriers.** h(p) = sd(p) - m_o - r - backoff (obstacle) or |p_i - p_j| - 2 r - m_a - backoff
+(pair); linearised with the gradient n at the current positions (tangent half-space for
+obstacles, separating plane for pairs, see :mod:`qp_barriers`), which under-estimates h for
+convex obstacles and for |p_i - p_j| (convex), so the linear rows imply the nonlinear ones.
+Discrete exponential CBF on the predicted positions (gamma = 1 - exp(-cbf_rate dt)):
+
+    R1:  h(p_{k+1}) >= (1 - gamma) h(p_k)
+    R2:  h(p_{k+2}) >= (1 - gamma) h(p_{k+1})   (high order: the next step, u_{k+1} = u_k)
+
+p_{k+1} = F1 + G1 u, p_{k+2} = F2 + G2 u with G1 = b0, G2 = a00 b0 + a01 b1 + b0 (input held),
+so R1 is n' G1 u >= (1 - gamma) h0 - h1_free and R2 is n' (G2 - (1 - gamma) G1) u >=
+(1 - gamma) h1_free - h2_free (h*_free: the rows at u = 0; a moving obstacle is moved by
+j dt v_o). R1 is the safety condition: R1 at every step gives h(p_k) >= (1-gamma)^k h(p_0) >= 0
+at the samples, on the exact model, for convex obstacles. R2 looks one step further, so the
+agent starts braking while R1 can still be met with bounded input (G2 ~ 3 G1: R2 has three
+times R1's authority); without it R1 becomes infeasible when an agent arrives fast.
+Obstacles: every agent keeps its ``max_obstacles_per_agent`` nearest obstacles within
+``sensing_range`` (broad phase by bounding radius) in fixed row slots; pairs within
+``sensing_range`` get rows (a fixed :class:`PairPattern`). Rows of empty slots or distant
+pairs have infinite bounds, so the pattern never changes and OSQP is set up once.
+
+**Box.** |u| <= u_max and |v+| <= v_max give u in [lo, hi] per component, both clipped into
+[-u_max, u_max] (an agent above the velocity bound brakes at full input instead of making the
+QP infeasible).
+
+**Relaxation ladder** (each a QP set up once; the next is solved only when the previous one is
+primal infeasible or untrusted):
+  0. all rows hard;                                                  status ``solved``
+  1. one slack sigma_p >= 0 per pair in its R1/R2 rows, cost rho_p sigma + sigma^2;  ``relaxed``
+  2. slacks on obstacle slots too, cost rho_o sigma + sigma^2, rho_o >> rho_p;      ``relaxed``
+  3. braking fallback u = clip(-(a10 p + a11 v) / b1) (= -v/dt), ``fallback``.
+SolveInfo: slack = largest safety slack (0 when hard; the CLF slack is in ``message``),
+violation = worst violation of the stage-0 (hard) rows by the returned [u, s] computed from
+the matrices, not taken from the solver.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from mjformation.controllers.base import (
+    ACCELERATION,
+    FALLBACK,
+    RELAXED,
+    SOLVED,
+    AgentModel,
+    Command,
+    Controller,
+    ControlSetup,
+    Observation,
+    ParamError,
+    RefSample,
+    SolveInfo,
+)
+from mjformation.controllers.lqr import dlqr
+from mjformation.controllers.qp_barriers import (
+    ObstacleTable,
+    PairPattern,
+    nearest_slots,
+    slot_halfspaces,
+    unit_pairs,
+)
+from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings, row_violation
+
+INF = np.inf
+OBJECTIVES = ("nominal", "min_norm")
+
+
+@dataclass(frozen=True)
+class ClfCbfParams:
+    """Parameters of ``clf_cbf`` (scenario section ``clf_cbf:``).
+
+    objective: ``nominal`` (min |u - u_nom|^2) or ``min_norm`` (min |u|^2; the CLF row then
+    does all the tracking, as in the thesis); q_position, q_velocity, r_input: LQR weights
+    defining u_nom and V (Q = diag(q_p, q_v) per axis, R = r_u); clf_decay: fraction (0, 1] of
+    the LQR's guaranteed decrease rate demanded by the CLF row; clf_slack_weight: p_s;
+    cbf_rate [1/s]: barrier decay, gamma = 1 - exp(-cbf_rate dt); high_order: add R2;
+    sensing_range [units]: obstacles / pairs whose (lower-bound) barrier value is within this
+    get rows; agent_barriers: add agent-agent rows; agent_margin [units]: m_a;
+    max_obstacles_per_agent: obstacle slots per agent; pair_slack_weight,
+    obstacle_slack_weight: rho_p, rho_o of the relaxation ladder; backoff [units]: added to
+    every barrier (absorbs the QP tolerance); all_pairs_max_agents: up to this many agents
+    every pair owns rows (pattern fixed for the run), above it the pattern holds the pairs
+    within 2 sensing_range and is rebuilt when a pair it lacks comes within range;
+    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap.
+    """
+
+    objective: str = "nominal"
+    q_position: float = 10.0
+    q_velocity: float = 1.0
+    r_input: float = 1.0
+    clf_decay: float = 0.5
+    clf_slack_weight: float = 100.0
+    cbf_rate: float = 2.0
+    high_order: bool = True
+    sensing_range: float = 5.0
+    agent_barriers: bool = True
+    agent_margin: float = 0.1
+    max_obstacles_per_agent: int = 4
+    pair_slack_weight: float = 1e3
+    obstacle_slack_weight: float = 1e5
+    backoff: float = 1e-3
+    all_pairs_max_agents: int = 20
+    eps: float = 1e-5
+    max_iter: int = 4000
+
+
+def check_positive(params: Any, *names: str, allow_zero: bool = False) -> None:
+    for name in names:
+        value = getattr(params, name)
+        if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+            raise ParamError(name, f"must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class QpMatrices:
+    """A QP in OSQP form: min 1/2 z'Pz + q'z s.t. l <= A z <= u (P upper triangle)."""
+
+    P: sp.csc_matrix
+    q: np.ndarray
+    A: sp.csc_matrix
+    l: np.ndarray
+    u: np.ndarray
+
+
+@dataclass
+class StepValues:
+    """The numbers of one step's stage-0 QP (COO-ordered A values already permuted)."""
+
+    q: np.ndarray
+    Ax: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    u_nom: np.ndarray  # (N, d)
+    clf_scale: float
+
+
+class ClfCbfLayout:
+    """Fixed variable/row layout of the CLF-CBF QP and its three ladder stages.
+
+    Variables: u (N d) | s | sigma_pair (M, stages >= 1) | sigma_obs (N K, stage 2).
+    Rows: CLF | box (N d) | obstacle R1 (N K) | [R2 (N K)] | pair R1 (M) | [R2 (M)] |
+    sigma >= 0 rows of the stage. The u and s columns hold the same entries, in the same CSC
+    order, in every stage (slack columns and rows come last), so one value vector serves all.
+    """
+
+    def __init__(self, model: AgentModel, params: ClfCbfParams, table: ObstacleTable,
+                 pairs: PairPattern):
+        self.model, self.params, self.table, self.pairs = model, params, table, pairs
+        N, d = model.n_agents, model.dim
+        self.N, self.d = N, d
+        self.nu = N * d
+        self.K = min(params.max_obstacles_per_agent, table.count)
+        self.M = pairs.count if params.agent_barriers else 0
+        self.orders = 2 if params.high_order else 1
+        (a00, a01), (a10, a11) = model.A_axis
+        b0, b1 = model.B_axis[:, 0]
+        self.a00, self.a01, self.a10, self.a11, self.b0, self.b1 = a00, a01, a10, a11, b0, b1
+        dt = model.dt
+        self.gamma = 1.0 - float(np.exp(-params.cbf_rate * dt))
+        self.G1 = b0
+        self.G2 = a00 * b0 + a01 * b1 + b0
+        self.c_pair = 2.0 * model.radius + params.agent_margin + params.backoff
+        # LQR on one axis: V, K and the decrease rate it guarantees.
+        Q = np.diag([params.q_position, params.q_velocity])
+        R = np.array([[params.r_input]])
+        K, P = dlqr(model.A_axis, model.B_axis, Q, R)
+        self.K_axis, self.P_axis = K[0], P
+        L = np.linalg.cholesky(P)
+        Li = np.linalg.inv(L)
+        alpha_lqr = float(np.linalg.eigvalsh(Li @ (Q + K.T @ R @ K) @ Li.T).min())
+        self.alpha_lqr = alpha_lqr
+        self.alpha = params.clf_decay * alpha_lqr
+        self._build_pattern()
+
+    # ------------------------------------------------------------------ pattern
+    def _build_pattern(self) -> None:
+        N, d, nu, K, M, o = self.N, self.d, self.nu, self.K, self.M, self.orders
+        s_col = nu
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        # CLF row: all u columns and s
+        rows += [np.zeros(nu + 1, np.int64)]
+        cols += [np.arange(nu + 1)]
+        # box rows
+        rows += [1 + np.arange(nu)]
+        cols += [np.arange(nu)]
+        r = 1 + nu
+        self.row_obs = r
+        agent_cols = np.arange(nu).reshape(N, d)
+        for _ in range(o):  # obstacle rows: slot (i, k) acts on u_i
+            rr = r + np.arange(N * K)
+            rows += [np.repeat(rr, d)]
+            cols += [np.repeat(agent_cols, K, axis=0).ravel()]
+            r += N * K
+        self.row_pair = r
+        for _ in range(o):  # pair rows: u_I then u_J
+            rr = r + np.arange(M)
+            rows += [np.repeat(rr, 2 * d)]
+            cols += [np.concatenate([agent_cols[self.pairs.I[:M]],
+                                     agent_cols[self.pairs.J[:M]]], axis=1).ravel()]
+            r += M
+        self.m0 = r
+        self.n0 = nu + 1
+        coo_r = np.concatenate(rows)
+        coo_c = np.concatenate(cols)
+        self.A0, self.perm0 = csc_with_map(coo_r, coo_c, (self.m0, self.n0))
+        self.nnz0 = len(coo_r)
+        # stage 1 / 2: slack columns in their rows, plus sigma >= 0 rows
+        self.stage_A: list[sp.csc_matrix] = [self.A0]
+        self.stage_n = [self.n0]
+        self.stage_m = [self.m0]
+        self.stage_tail: list[np.ndarray] = [np.zeros(0)]
+        for stage in (1, 2):
+            er, ec = [], []
+            col = self.n0
+            pr = np.arange(M)
+            for k in range(o):  # pair slack sigma_p in R1 and R2 of pair p
+                er.append(self.row_pair + k * M + pr)
+                ec.append(col + pr)
+            n_sl = M
+            if stage == 2:
+                ob = np.arange(N * K)
+                for k in range(o):
+                    er.append(self.row_obs + k * N * K + ob)
+                    ec.append(col + M + ob)
+                n_sl += N * K
+            er.append(self.m0 + np.arange(n_sl))  # sigma >= 0
+            ec.append(col + np.arange(n_sl))
+            er_a, ec_a = np.concatenate(er), np.concatenate(ec)
+            n, m = self.n0 + n_sl, self.m0 + n_sl
+            A, perm = csc_with_map(np.concatenate([coo_r, er_a]),
+                                   np.concatenate([coo_c, ec_a]), (m, n))
+            # The u/s entries come first in CSC order and keep stage 0's order.
+            assert np.array_equal(A.indices[: self.nnz0], self.A0.indices)
+            self.stage_A.append(A)
+            self.stage_n.append(n)
+            self.stage_m.append(m)
+            self.stage_tail.append(np.ones(len(er_a)))
+
+    def stage_cost(self, stage: int, q0: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+        """(P, q) of ``stage`` for the stage-0 linear term q0."""
+        p = self.params
+        n_p = self.M
+        n_o = self.N * self.K if stage == 2 else 0
+        diag = np.full(self.nu, 2.0)
+        diag = np.concatenate([diag, [2.0 * p.clf_slack_weight]])
+        q = q0
+        if stage >= 1:
+            diag = np.concatenate([diag, np.full(n_p + n_o, 2.0)])
+            q = np.concatenate([q0, np.full(n_p, p.pair_slack_weight),
+                                np.full(n_o, p.obstacle_slack_weight)])
+        return sp.diags(diag, format="csc"), q
+
+    def stage_bounds(self, stage: int, l0: np.ndarray, u0: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        extra = self.stage_m[stage] - self.m0
+        if extra == 0:
+            return l0, u0
+        return np.concatenate([l0, np.zeros(extra)]), np.concatenate([u0, np.full(extra, INF)])
+
+    def stage_Ax(self, stage: int, Ax0: np.ndarray) -> np.ndarray:
+        return Ax0 if stage == 0 else np.concatenate([Ax0, self.stage_tail[stage]])
+
+    # ------------------------------------------------------------------ values
+    def values(self, p: np.ndarray, v: np.ndarray, ref: RefSample, ref_velocity: np.ndarray,
+               ) -> StepValues:
+        """Stage-0 values for positions p, velocities v (N, d) and the reference."""
+        prm = self.params
+        a00, a01, a10, a11, b0, b1 = self.a00, self.a01, self.a10, self.a11, self.b0, self.b1
+        mdl = self.model
+        N, d, K, M = self.N, self.d, self.K, self.M
+        gam = self.gamma
+        # --- CLF
+        ep = p - ref.positions
+        ev = v - ref_velocity
+        a_ref = ref.accelerations
+        kp, kv = self.K_axis
+        ut_nom = -(kp * ep + kv * ev)
+        u_nom = a_ref + ut_nom
+        P00, P01, P11 = self.P_axis[0, 0], self.P_axis[0, 1], self.P_axis[1, 1]
+        V = float(np.sum(P00 * ep * ep + 2.0 * P01 * ep * ev + P11 * ev * ev))
+        epn = a00 * ep + a01 * ev + b0 * ut_nom
+        evn = a10 * ep + a11 * ev + b1 * ut_nom
+        V_nom = float(np.sum(P00 * epn * epn + 2.0 * P01 * epn * evn + P11 * evn * evn))
+        g = 2.0 * (b0 * (P00 * epn + P01 * evn) + b1 * (P01 * epn + P11 * evn))
+        nu_s = max(V, 1.0)
+        clf_ub = ((1.0 - self.alpha) * V - V_nom + float(np.sum(g * u_nom))) / nu_s
+        # --- box: input and next-step velocity
+        umax, vmax = mdl.max_input, mdl.max_velocity
+        vfree = a10 * p + a11 * v
+        lo = np.clip((-vmax - vfree) / b1, -umax, umax)
+        hi = np.clip((vmax - vfree) / b1, -umax, umax)
+        # --- free predictions
+        F1 = a00 * p + a01 * v
+        F2 = (a00 * a00 + a01 * a10) * p + (a00 * a01 + a01 * a11) * v
+        vals = [g.ravel() / nu_s, [-1.0], np.ones(self.nu)]
+        lows = [[-INF], lo.ravel()]
+        ups = [[clf_ub], hi.ravel()]
+        o_coef = [self.G1, self.G2 - (1.0 - gam) * self.G1]
+        # --- obstacle slots
+        if K > 0:
+            slots = nearest_slots(p, self.table, K, prm.sensing_range)
+            n, b = slot_halfspaces(p, slots, self.table)
+            active = slots >= 0
+            h0 = np.einsum("nkd,nd->nk", n, p) - b
+            h1 = np.einsum("nkd,nd->nk", n, F1) - b
+            h2 = np.einsum("nkd,nd->nk", n, F2) - b
+            if np.any(self.table.velocities):
+                vo = self.table.velocities[np.maximum(slots, 0)] * active[..., None]
+                nvo = np.einsum("nkd,nkd->nk", n, vo) * mdl.dt
+                h1 = h1 - nvo
+                h2 = h2 - 2.0 * nvo
+            lb1 = np.where(active, (1.0 - gam) * h0 - h1, -INF)
+            vals.append((o_coef[0] * n).ravel())
+            lows.append(lb1.ravel())
+            ups.append(np.full(N * K, INF))
+            if self.orders == 2:
+                lb2 = np.where(active, (1.0 - gam) * h1 - h2, -INF)
+                vals.append((o_coef[1] * n).ravel())
+                lows.append(lb2.ravel())
+                ups.append(np.full(N * K, INF))
+        else:
+            for _ in range(self.orders):
+                vals.append(np.zeros(0))
+        # --- pairs
+        if M > 0:
+            I, J = self.pairs.I, self.pairs.J
+            n, dist = unit_pairs(p[I] - p[J])
+            c = self.c_pair
+            h0 = dist - c
+            h1 = np.einsum("md,md->m", n, F1[I] - F1[J]) - c
+            h2 = np.einsum("md,md->m", n, F2[I] - F2[J]) - c
+            active = h0 <= prm.sensing_range
+            coef = np.concatenate([n, -n], axis=1)
+            vals.append((o_coef[0] * coef).ravel())
+            lows.append(np.where(active, (1.0 - gam) * h0 - h1, -INF))
+            ups.append(np.full(M, INF))
+            if self.orders == 2:
+                vals.append((o_coef[1] * coef).ravel())
+                lows.append(np.where(active, (1.0 - gam) * h1 - h2, -INF))
+                ups.append(np.full(M, INF))
+        coo = np.concatenate(vals)
+        l = np.concatenate(lows)
+        u = np.concatenate(ups)
+        if prm.objective == "nominal":
+            q = np.concatenate([-2.0 * u_nom.ravel(), [0.0]])
+        else:
+            q = np.zeros(self.n0)
+        return StepValues(q=q, Ax=coo[self.perm0], l=l, u=u, u_nom=u_nom, clf_scale=nu_s)
+
+    def matrices(self, vals: StepValues, stage: int = 0) -> QpMatrices:
+        """The full sparse QP of ``stage`` for these values (for tests and the bench)."""
+        P, q = self.stage_cost(stage, vals.q)
+        A = self.stage_A[stage].copy()
+        A.data = self.stage_Ax(stage, vals.Ax).copy()
+        l, u = self.stage_bounds(stage, vals.l, vals.u)
+        return QpMatrices(P=sp.triu(P, format="csc"), q=q, A=A, l=l, u=u)
+
+
+def build_clf_cbf_qp(model: AgentModel, positions: np.ndarray, velocities: np.ndarray,
+                     reference: RefSample, obstacles=(), params: ClfCbfParams | None = None,
+                     stage: int = 0) -> QpMatrices:
+    """The CLF-CBF QP (P, q, A, l, u) of one step, without solving it (see module docstring).
+
+    positions, velocities: (N, d); reference: the slots now (true velocities); obstacles:
+    Obstacle objects; stage: 0 (hard), 1 (pair slacks), 2 (pair and obstacle slacks).
+    """
+    params = params or ClfCbfParams()
+    table = ObstacleTable.build(obstacles, model.dim, model.radius, params.backoff)
+    pairs = PairPattern(model.n_agents)
+    layout = ClfCbfLayout(model, params, table, pairs)
+    return layout.matrices(layout.values(np.asarray(positions, float),
+                                         np.asarray(velocities, float), reference,
+                                         reference.velocities), stage)
+
+
+def braking_input(model: AgentModel, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, d) input that zeroes the next velocity, clipped: u = clip(-(a10 p + a11 v) / b1)."""
+    (_, _), (a10, a11) = model.A_axis
+    b1 = model.B_axis[1, 0]
+    return np.clip(-(a10 * p + a11 * v) / b1, -model.max_input, model.max_input)
+
+
+class ClfCbfController(Controller):
+    """CLF-CBF QP controller (see the module docstring for the formulation)."""
+
+    name = "clf_cbf"
+    command_kind = ACCELERATION
+    dynamics = ("double_integrator",)
+    Params = ClfCbfParams
+
+    def validate_params(self) -> None:
+        p = self.params
+        if p.objective not in OBJECTIVES:
+            raise ParamError("objective", f"must be one of {OBJECTIVES}, got {p.objective!r}")
+        check_positive(p, "q_position", "r_input", "clf_slack_weight", "cbf_rate",
+                       "sensing_range", "pair_slack_weight", "obstacle_slack_weight", "eps")
+        check_positive(p, "q_velocity", "agent_margin", "backoff", allow_zero=True)
+        if not 0.0 < p.clf_decay <= 1.0:
+            raise ParamError("clf_decay", f"must be in (0, 1], got {p.clf_decay!r}")
+        if p.max_obstacles_per_agent < 0:
+            raise ParamError("max_obstacles_per_agent", "must be >= 0")
+        if p.max_iter < 1:
+            raise ParamError("max_iter", "must be >= 1")
+        if p.all_pairs_max_agents < 0:
+            raise ParamError("all_pairs_max_agents", "must be >= 0")
+
+    # ------------------------------------------------------------------ run
+    def reset(self, setup: ControlSetup) -> None:
+        model = setup.model
+        if model.dynamics not in self.dynamics:
+            raise ParamError("dynamics", f"clf_cbf drives double integrators, not "
+                             f"{model.dynamics}")
+        self.model = model
+        self.table = ObstacleTable.build(setup.obstacles, model.dim, model.radius,
+                                         self.params.backoff)
+        self._obstacles_ref: Any = setup.obstacles
+        self.layout: ClfCbfLayout | None = None
+        self.qps: list[OsqpQp | None] = [None, None, None]
+        self.rebuilds = 0
+        if self.params.agent_barriers and model.n_agents > self.params.all_pairs_max_agents:
+            self._pairs_full = False  # pattern from the first positions
+        else:
+            self._pairs_full = True
+            self._build(PairPattern(model.n_agents))
+
+    def _build(self, pairs: PairPattern) -> None:
+        self.layout = ClfCbfLayout(self.model, self.params, self.table, pairs)
+        self.qps = [None, None, None]
+        self.settings = osqp_settings(eps_abs=self.params.eps, eps_rel=self.params.eps,
+                                      max_iter=self.params.max_iter)
+
+    def _qp(self, stage: int, vals: StepValues) -> OsqpQp:
+        """The stage's OSQP problem: set up at first use with this step's values, else
+        updated with them."""
+        lay = self.layout
+        assert lay is not None
+        qp = self.qps[stage]
+        P, q = lay.stage_cost(stage, vals.q)
+        l, u = lay.stage_bounds(stage, vals.l, vals.u)
+        Ax = lay.stage_Ax(stage, vals.Ax)
+        if qp is None:
+            A = lay.stage_A[stage].copy()
+            A.data = Ax.copy()
+            qp = OsqpQp(P, q, A, l, u, self.settings)
+            self.qps[stage] = qp
+        else:
+            qp.update(q=q, l=l, u=u, Ax=Ax)
+        return qp
+
+    def _pair_pattern(self, p: np.ndarray) -> None:
+        prm = self.params
+        c = 2.0 * self.model.radius + prm.agent_margin
+        if self.layout is None or not self.layout.pairs.covers(p, prm.sensing_range, c):
+            if self.layout is not None:
+                self.rebuilds += 1
+            self._build(PairPattern(self.model.n_agents, p, 2.0 * prm.sensing_range, c))
+
+    def __call__(self, obs: Observation) -> Command:
+        t_start = time.perf_counter()
+        p = np.asarray(obs.positions, float)
+        v = np.asarray(obs.velocities, float)
+        if obs.obstacles is not self._obstacles_ref:
+            self.table.refresh(obs.obstacles)
+            self._obstacles_ref = obs.obstacles
+        if not self._pairs_full:
+            self._pair_pattern(p)
+        lay = self.layout
+        assert lay is not None
+        vals = lay.values(p, v, obs.reference, self._ref_velocity(obs.reference))
+        iters, solve_time = 0, 0.0
+        statuses = []
+        for stage in (0, 1, 2):
+            if stage == 1 and lay.M == 0:
+                continue
+            if stage == 2 and lay.K == 0:
+                continue
+            t0 = time.perf_counter()
+            qp = self._qp(stage, vals)
+            sol = qp.solve()
+            solve_time += time.perf_counter() - t0
+            iters += sol.iterations
+            statuses.append(sol.status)
+            if sol.trusted:
+                return self._command(vals, sol.x, stage, iters, solve_time, statuses, t_start)
+        return self._fallback(vals, p, v, iters, solve_time, statuses)
+
+    def _ref_velocity(self, ref: RefSample) -> np.ndarray:
+        return ref.velocities
+
+    def _hard_violation(self, vals: StepValues, z0: np.ndarray) -> float:
+        """Worst violation of the hard rows (all but the soft CLF row 0) by z0 = [u, s],
+        recomputed from the stage-0 matrix with this step's values."""
+        lay = self.layout
+        assert lay is not None
+        lay.A0.data[:] = vals.Ax
+        az = lay.A0 @ z0
+        return float(max(0.0, np.max(vals.l[1:] - az[1:]), np.max(az[1:] - vals.u[1:])))
+
+    def _command(self, vals: StepValues, x: np.ndarray, stage: int, iters: int,
+                 solve_time: float, statuses: list[str], t_start: float) -> Command:
+        lay = self.layout
+        assert lay is not None
+        umax = self.model.max_input
+        u = np.clip(x[: lay.nu], -umax, umax)
+        slack = float(np.max(x[lay.n0:], initial=0.0)) if stage > 0 else 0.0
+        violation = self._hard_violation(vals, np.concatenate([u, x[lay.nu: lay.n0]]))
+        info = SolveInfo(status=SOLVED if stage == 0 else RELAXED,
+                         solver_status=statuses[-1], iterations=iters, solve_time=solve_time,
+                         slack=slack, violation=violation, fallback=False,
+                         message=(f"clf_slack={x[lay.nu]:.3g}" if stage == 0 else
+                                  f"stage {stage}: {'pair' if stage == 1 else 'pair+obstacle'}"
+                                  f" slack; earlier: {', '.join(statuses[:-1])}"))
+        return Command(u=u.reshape(lay.N, lay.d), kind=ACCELERATION, info=info)
+
+    def _fallback(self, vals: StepValues, p: np.ndarray, v: np.ndarray, iters: int,
+                  solve_time: float, statuses: list[str]) -> Command:
+        lay = self.layout
+        assert lay is not None
+        u = braking_input(self.model, p, v)
+        z0 = np.concatenate([u.ravel(), [0.0]])
+        violation = self._hard_violation(vals, z0)
+        info = SolveInfo(status=FALLBACK, solver_status=statuses[-1] if statuses else "",
+                         iterations=iters, solve_time=solve_time, slack=0.0,
+                         violation=violation, fallback=True,
+                         message=f"braking fallback after: {', '.join(statuses)}")
+        return Command(u=u, kind=ACCELERATION, info=info)

@@ -1,0 +1,403 @@
+"""H-infinity hybrid formation control (Xue, Yao, Wang): potential-field formation keeping with
+a consensus coupling and Newtonian obstacle repulsion, for first-order (velocity) agents.
+
+The closed-loop agent of eq. (2) with the formation controller (7):
+
+    xdot_i = f(t, x_i) + sum_j J_ij(t) x_j + u_i^q + C w_i,
+    u_i^q  = sum_{j != i} phi(e_ij, t) e_ij,    e_ij = x_j - x_i - A^q_ij,
+
+with phi of eq. (6) (see :mod:`mjformation.controllers.potentials`; constraint (5) phi > 0 is
+checked at construction), A^q_ij = offset_j - offset_i from the current slots (the hybrid
+supervisor changes them with the mode), J(t) symmetric with the diagonal of eq. (3)
+(:mod:`mjformation.formation.graphs`; sum_j J_ij x_j = sum_{j != i} J_ij (x_j - x_i)), and w_i the
+obstacle-avoiding function, eq. (25) for point obstacles and the surface integral (26) for
+bulky ones. The command is the velocity v_i = xdot_i, clipped componentwise to
+min(max_input, max_velocity) (the number of saturated steps is in :meth:`stats`).
+
+Group motion f(t, x_i):
+* ``drift: reference`` (default): the scenario's reference, f = v_ref,i + k (r_i - x_i), the
+  slot (or centre) velocity as feed-forward plus a tracking gain k toward the slot r_i;
+* ``drift: paper``: the paper's example, f = F x_i + b(t) with F = diag(-0.1, 0.1) and
+  b(t) = (cos 0.4 t, sin 0.25 t) (``drift_matrix``, ``drift_amplitude``, ``drift_frequency``,
+  ``drift_phase``: b_k = amp_k cos(freq_k t + phase_k); in 3-D the z row defaults to zero);
+* ``drift: none``: f = 0.
+
+Hybrid supervisor inputs (:class:`~mjformation.controllers.base.Observation`): ``active``
+False agents (dismissed) hold no shape and are not coupled; they follow the group motion
+(``dismissed: follow``: f, with the centre velocity as feed-forward and no tracking) or stop
+(``dismissed: stop``), still repelled by obstacles. ``neighbours`` (N, N), when given, is an
+*interaction mask* in [0, 1] that multiplies both the formation pairs and J (0 between split
+sub-groups); None means every pair may interact.
+
+Implementation: dense (N, N) pair arrays for position-free graphs; for ``range``/``knn``
+graphs the pairs come from a k-d tree and the sums are scatter-adds over the P links, so the
+cost is O(N log N + P). The sampled loop x+ = x + dt u is only stable for dt * lambda < 2,
+lambda ~ N max|d(phi e)/de| + 2 max_i sum_j J_ij + k; ``reset`` checks it (the paper's values
+S_a/L_a^2 = 84.3 1/s give lambda = 306 1/s for 4 agents: control_period < 6.5 ms).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mjformation.controllers.base import (
+    ANALYTIC,
+    VELOCITY,
+    Command,
+    Controller,
+    ControlSetup,
+    Observation,
+    ParamError,
+    SolveInfo,
+)
+from mjformation.controllers.potentials import (
+    ObstacleField,
+    PhiParams,
+    constraint5,
+    pair_gain_bound,
+    phi,
+)
+from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_graph_spec, \
+    make_graph
+
+DRIFTS = ("reference", "paper", "none")
+
+
+@dataclass(frozen=True)
+class HinfParams:
+    """Parameters of the H-infinity formation controller (units in brackets).
+
+    S_a, L_a, S_r, L_r: eq. (6) strengths [units^2/s] and ranges [units] (paper: 8.1, 0.31,
+    0.69, 0.3); S_t [units^2/s], xi [1/(units^2 s)], s [1/units^2]: the optional third
+    term S_t (xi t + s) exp(-(xi t + s)|e|^2) (off: S_t = 0);
+    formation_pairs: ``all`` (eq. 7: every j != i) or ``coupling`` (only linked pairs of J);
+    coupling: the J(t) graph spec (see :mod:`mjformation.formation.graphs`), e.g.
+    ``{kind: switching, graphs: [ring, complete], period: 5}``;
+    drift: ``reference`` | ``paper`` | ``none``; tracking_gain k [1/s]; feedforward: ``slot``
+    or ``centre`` velocity; drift_matrix (d, d) [1/s], drift_amplitude (d,) [units/s],
+    drift_frequency (d,) [rad/s], drift_phase (d,) [rad] (empty: the paper's);
+    rho [units^3/s]: obstacle charge; delta [units]: sensing range; C: weight of w [-];
+    obstacle_model: ``auto`` | ``point`` | ``surface``; boundary_points: quadrature points per
+    bulky obstacle; inflate: grow obstacle boundaries by the agent radius plus their margin;
+    dismissed: ``follow`` | ``stop``; check_sampling: refuse a control period for which the
+    sampled loop is unstable; index_initial_weight alpha [s], index_disturbance_weight beta
+    [s^2]: the denominator weights of the H-infinity index (13) (see mjformation.hinf_index).
+    """
+
+    S_a: float = 8.1
+    L_a: float = 0.31
+    S_r: float = 0.69
+    L_r: float = 0.3
+    S_t: float = 0.0
+    xi: float = 0.0
+    s: float = 1.0
+    formation_pairs: str = "all"
+    coupling: Any = "none"
+    drift: str = "reference"
+    tracking_gain: float = 1.0
+    feedforward: str = "slot"
+    drift_matrix: tuple[tuple[float, ...], ...] = ()
+    drift_amplitude: tuple[float, ...] = ()
+    drift_frequency: tuple[float, ...] = ()
+    drift_phase: tuple[float, ...] = ()
+    rho: float = 0.5
+    delta: float = 3.0
+    C: float = 1.0
+    obstacle_model: str = "auto"
+    boundary_points: int = 1000
+    inflate: bool = True
+    dismissed: str = "follow"
+    check_sampling: bool = True
+    index_initial_weight: float = 1.0
+    index_disturbance_weight: float = 1.0
+
+    @property
+    def phi_params(self) -> PhiParams:
+        return PhiParams(self.S_a, self.L_a, self.S_r, self.L_r, self.S_t, self.xi, self.s)
+
+
+def paper_drift(dim: int, matrix=(), amplitude=(), frequency=(), phase=()
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(F (d, d), amp (d,), freq (d,), phase (d,)) of f = F x + amp cos(freq t + phase)."""
+    F = np.zeros((dim, dim))
+    F[0, 0], F[1, 1] = -0.1, 0.1
+    amp = np.zeros(dim)
+    amp[:2] = 1.0
+    freq = np.zeros(dim)
+    freq[:2] = 0.4, 0.25
+    ph = np.zeros(dim)
+    ph[1] = -np.pi / 2  # cos(0.25 t - pi/2) = sin(0.25 t)
+    if len(matrix):
+        F = np.asarray(matrix, float)
+    if len(amplitude):
+        amp = np.asarray(amplitude, float)
+    if len(frequency):
+        freq = np.asarray(frequency, float)
+    if len(phase):
+        ph = np.asarray(phase, float)
+    return F, amp, freq, ph
+
+
+class HinfController(Controller):
+    """Eq. (2) + (7) as a velocity command; see the module docstring."""
+
+    name = "hinf"
+    command_kind = VELOCITY
+    dynamics = ("single_integrator",)
+    Params = HinfParams
+
+    # ------------------------------------------------------------------ construction
+    def validate_params(self) -> None:
+        p = self.params
+        for f in ("S_a", "L_a", "L_r", "s", "delta"):
+            if not getattr(p, f) > 0:
+                raise ParamError(f, "must be positive")
+        for f in ("S_r", "S_t", "xi", "rho", "C", "tracking_gain", "index_initial_weight",
+                  "index_disturbance_weight"):
+            if not getattr(p, f) >= 0:
+                raise ParamError(f, "must be non-negative")
+        why = constraint5(p.phi_params)
+        if why:
+            raise ParamError("S_a", f"phi(e) can be non-positive: {why}. phi > 0 for all e "
+                                    f"iff L_a > L_r and S_a/L_a^2 > S_r/L_r^2")
+        if p.formation_pairs not in ("all", "coupling"):
+            raise ParamError("formation_pairs", "must be all or coupling")
+        if p.drift not in DRIFTS:
+            raise ParamError("drift", f"must be one of {', '.join(DRIFTS)}")
+        if p.feedforward not in ("slot", "centre"):
+            raise ParamError("feedforward", "must be slot or centre")
+        if p.obstacle_model not in ("auto", "point", "surface"):
+            raise ParamError("obstacle_model", "must be auto, point or surface")
+        if p.dismissed not in ("follow", "stop"):
+            raise ParamError("dismissed", "must be follow or stop")
+        if p.boundary_points < 1:
+            raise ParamError("boundary_points", "must be at least 1")
+        try:
+            check_graph_spec(p.coupling)
+        except GraphSpecError as exc:
+            raise ParamError("coupling", str(exc)) from None
+        if p.drift_matrix:
+            F = np.asarray(p.drift_matrix, float)
+            if F.ndim != 2 or F.shape[0] != F.shape[1] or F.shape[0] not in (2, 3):
+                raise ParamError("drift_matrix", "must be a square d x d matrix (d = 2 or 3)")
+        for f in ("drift_amplitude", "drift_frequency", "drift_phase"):
+            v = getattr(p, f)
+            if v and len(v) not in (2, 3):
+                raise ParamError(f, "must have d components (2 or 3)")
+
+    # ------------------------------------------------------------------ per run
+    def reset(self, setup: ControlSetup) -> None:
+        p = self.params
+        m = setup.model
+        self.n, self.dim, self.dt = m.n_agents, m.dim, m.dt
+        self.bound = float(min(m.max_input, m.max_velocity))
+        self._file = getattr(setup.scenario, "source", None)
+        self.phi_p = p.phi_params
+        try:
+            self.graph: CouplingGraph = make_graph(p.coupling, self.n)
+        except GraphSpecError as exc:
+            self._scenario_error(f"coupling: {exc}", "hinf.coupling", p.coupling)
+        self.graph.reset()
+        self.sparse = self.graph.needs_positions
+        self.field = ObstacleField(setup.obstacles, p.rho, p.delta, p.obstacle_model,
+                                   p.boundary_points, inflate=m.radius if p.inflate else 0.0,
+                                   inflate_margin=p.inflate) if len(setup.obstacles) else None
+        self.F, self.amp, self.freq, self.phase = paper_drift(
+            self.dim, p.drift_matrix, p.drift_amplitude, p.drift_frequency, p.drift_phase)
+        if p.drift == "paper" and (self.F.shape != (self.dim, self.dim)
+                                   or len(self.amp) != self.dim or len(self.freq) != self.dim
+                                   or len(self.phase) != self.dim):
+            self._scenario_error(f"the paper drift needs d = {self.dim} rows/components",
+                                 "hinf.drift_matrix", p.drift_matrix)
+        self._off = 1.0 - np.eye(self.n)
+        self._dense_cache: dict[int, np.ndarray] = {}
+        self._t_end = setup.n_steps * self.dt
+        if p.check_sampling:
+            self._check_sampling()
+        size = max(setup.n_steps, 1)
+        self._rho_min = np.full(size, np.inf)
+        self._w_sq = np.zeros(size)
+        self._sat = np.zeros(size, bool)
+        self._steps = 0
+
+    def _scenario_error(self, message: str, key: str, value: Any) -> None:
+        from mjformation.errors import ScenarioError
+
+        raise ScenarioError(message, self._file or "<scenario>", key, value)
+
+    def sampling_rate_bound(self) -> tuple[float | None, str]:
+        """(lambda [1/s], how it was obtained): dt * lambda < 2 keeps x+ = x + dt u stable."""
+        p = self.params
+        g = max(pair_gain_bound(self.phi_p, 0.0), pair_gain_bound(self.phi_p, self._t_end))
+        if p.formation_pairs == "all":
+            lam_f = self.n * g
+        else:
+            deg = self.graph.max_degree()
+            if deg is None:
+                return None, "position-dependent graph"
+            lam_f = min(self.n, 2 * deg) * g
+        wdeg = self.graph.max_weighted_degree()
+        lam_j = 2.0 * wdeg if wdeg is not None else 0.0
+        lam_k = p.tracking_gain if p.drift == "reference" else 0.0
+        lam_d = float(np.abs(np.linalg.eigvals(self.F)).max()) if p.drift == "paper" else 0.0
+        lam = lam_f + lam_j + lam_k + lam_d
+        why = (f"formation {lam_f:.4g} (pair gain max|d(phi e)/de| = {g:.4g} 1/s), coupling "
+               f"{lam_j:.4g}, tracking {lam_k:.4g}, drift {lam_d:.4g}")
+        return lam, why
+
+    def _check_sampling(self) -> None:
+        lam, why = self.sampling_rate_bound()
+        if lam is None or lam <= 0:
+            return
+        if self.dt * lam >= 2.0:
+            self._scenario_error(
+                f"the sampled loop x+ = x + dt u of the hinf controller is unstable: dt * lambda"
+                f" = {self.dt * lam:.3g} >= 2 with lambda = {lam:.4g} 1/s ({why}); use "
+                f"sim.control_period < {2.0 / lam:.3g} s, softer gains (S_a/L_a^2), or "
+                f"hinf.check_sampling: false", "sim.control_period", self.dt)
+
+    # ------------------------------------------------------------------ per step
+    def __call__(self, obs: Observation) -> Command:
+        p = self.params
+        x = obs.positions
+        ref = obs.reference
+        t = obs.t
+        n = self.n
+        act = obs.active
+        all_active = act is None or bool(np.all(act))
+        mask = obs.neighbours
+        y = x - ref.offsets  # e_ij = y_j - y_i
+        if self.sparse:
+            u, rho_min = self._pairs_sparse(x, y, t, act, all_active, mask)
+        else:
+            u, rho_min = self._pairs_dense(x, y, t, act, all_active, mask)
+        # group motion f(t, x)
+        if p.drift == "reference":
+            ff = ref.velocities if p.feedforward == "slot" else ref.centre_velocity[None, :]
+            f = ff + p.tracking_gain * (ref.positions - x)
+            if not all_active:
+                follow = ref.centre_velocity[None, :] if p.dismissed == "follow" else 0.0
+                f = np.where(act[:, None], f, follow)
+        elif p.drift == "paper":
+            f = x @ self.F.T + self.amp * np.cos(self.freq * t + self.phase)
+            if not all_active and p.dismissed == "stop":
+                f = np.where(act[:, None], f, 0.0)
+        else:
+            f = 0.0
+        u = u + f
+        w_sq = 0.0
+        if self.field is not None:
+            w = self.field.field(x, obs.obstacles)
+            w_sq = float(np.einsum("nd,nd->", w, w))
+            u = u + p.C * w
+        sat = bool(np.any(np.abs(u) > self.bound))
+        if sat:
+            u = np.clip(u, -self.bound, self.bound)
+        self._record(obs.step, rho_min, w_sq, sat)
+        return Command(u=u, kind=VELOCITY, info=SolveInfo(status=ANALYTIC))
+
+    def _dense_links(self, t: float) -> tuple[np.ndarray, int]:
+        """(J weights (N, N) with zero diagonal, a cache key) of the static graph at t."""
+        links = self.graph.links(t)
+        key = id(links)
+        W = self._dense_cache.get(key)
+        if W is None:
+            W = links.dense(self.n)
+            self._dense_cache[key] = W
+        return W, key
+
+    def _pairs_dense(self, x, y, t, act, all_active, mask):
+        p = self.params
+        Jw, _ = self._dense_links(t)
+        W = self._off if p.formation_pairs == "all" else (Jw > 0).astype(float)
+        if mask is not None:
+            W = W * mask
+            Jw = Jw * mask
+        if not all_active:
+            a = act.astype(float)
+            aa = a[:, None] * a[None, :]
+            W = W * aa
+            Jw = Jw * aa
+        sq = np.einsum("nd,nd->n", y, y)
+        r2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * (y @ y.T), 0.0)
+        ph = phi(r2, self.phi_p, t)
+        M = W * ph
+        u = M @ y - M.sum(1)[:, None] * y
+        if Jw.any():
+            u = u + Jw @ x - Jw.sum(1)[:, None] * x
+        on = W > 0
+        rho_min = float(ph[on].min()) if on.any() else np.inf
+        return u, rho_min
+
+    def _pairs_sparse(self, x, y, t, act, all_active, mask):
+        p = self.params
+        n, d = self.n, self.dim
+        links = self.graph.links(t, x)
+        i, j, w = links.i, links.j, links.w
+        if p.formation_pairs == "all":  # every pair: dense formation term, sparse J
+            fi, fj = np.triu_indices(n, 1)
+            fw = np.ones(len(fi))
+        else:
+            fi, fj, fw = i, j, np.ones(len(i))
+        if mask is not None:
+            fw = fw * mask[fi, fj]
+            w = w * mask[i, j]
+        if not all_active:
+            fw = fw * (act[fi] & act[fj])
+            w = w * (act[i] & act[j])
+        e = y[fj] - y[fi]
+        ph = phi(np.einsum("pd,pd->p", e, e), self.phi_p, t)
+        g = (fw * ph)[:, None] * e
+        u = np.empty((n, d))
+        for c in range(d):
+            u[:, c] = np.bincount(fi, g[:, c], n) - np.bincount(fj, g[:, c], n)
+        if len(i) and w.any():
+            h = w[:, None] * (x[j] - x[i])
+            for c in range(d):
+                u[:, c] += np.bincount(i, h[:, c], n) - np.bincount(j, h[:, c], n)
+        on = fw > 0
+        rho_min = float(ph[on].min()) if on.any() else np.inf
+        return u, rho_min
+
+    # ------------------------------------------------------------------ statistics
+    def _record(self, step: int, rho_min: float, w_sq: float, sat: bool) -> None:
+        if step >= len(self._w_sq):  # a run longer than announced: grow
+            grow = max(len(self._w_sq), step + 1)
+            self._rho_min = np.concatenate([self._rho_min, np.full(grow, np.inf)])
+            self._w_sq = np.concatenate([self._w_sq, np.zeros(grow)])
+            self._sat = np.concatenate([self._sat, np.zeros(grow, bool)])
+        self._rho_min[step] = rho_min
+        self._w_sq[step] = w_sq
+        self._sat[step] = sat
+        self._steps = max(self._steps, step + 1)
+
+    def stats(self) -> dict[str, Any]:
+        """Run statistics so far.
+
+        rho_min: min over the run of phi over the interacting pairs (the paper's lower bound
+        rho of eq. (8), not the obstacle rho); rho_min_series (T,); phi_max = phi's largest
+        value (at e = 0 for the paper's weights); w_sq (T,): sum_i |w_i|^2 per step
+        [units^2/s^2]; w_max: max_t sqrt(w_sq); saturated_steps: steps with a clipped command.
+        """
+        T = self._steps
+        r = self._rho_min[:T]
+        finite = r[np.isfinite(r)]
+        grid = np.linspace(0.0, 6.0 * max(self.phi_p.L_a, self.phi_p.L_r), 2001) ** 2
+        return {
+            "rho_min": float(finite.min()) if len(finite) else None,
+            "rho_min_series": r.copy(),
+            "phi_max": float(phi(grid, self.phi_p).max()),
+            "w_sq": self._w_sq[:T].copy(),
+            "w_max": float(np.sqrt(self._w_sq[:T].max())) if T else 0.0,
+            "saturated_steps": int(self._sat[:T].sum()),
+        }
+
+    def run_metrics(self, trajectory: Any) -> dict[str, Any]:
+        """The paper's metrics (``{"hinf": {...}}``), merged into metrics.json by the loop."""
+        from mjformation.hinf_index import hinf_metrics
+
+        return hinf_metrics(trajectory, self.stats(), alpha=self.params.index_initial_weight,
+                            beta=self.params.index_disturbance_weight)

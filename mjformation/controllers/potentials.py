@@ -1,0 +1,336 @@
+"""Potentials of the H-infinity formation controller: the formation weight phi and the
+obstacle-avoiding functions w_i (Xue, Yao, Wang, eqs. (4)-(6) and (23)-(26)).
+
+Formation weight, eq. (6), for the relative-position error e = x_j - x_i - A_ij (d,):
+
+    phi(e, t) = (S_a / L_a^2) exp(-|e|^2 / L_a^2) - (S_r / L_r^2) exp(-|e|^2 / L_r^2)
+                + S_t (xi t + s) exp(-(xi t + s) |e|^2)            (third term, optional)
+
+Constraint (5): with a = S_a / L_a^2 and b = S_r / L_r^2, phi(e) > 0 for every e iff
+L_a > L_r and a > b (for the two-Gaussian part; the third term is >= 0 and only adds).
+Proof: phi > 0  <=>  a / b > exp(-|e|^2 (1 / L_r^2 - 1 / L_a^2)); for L_a > L_r the right side
+decreases from 1 at e = 0, so the worst case is e = 0, where phi(0) = a - b. For L_a < L_r the
+right side grows without bound, so phi < 0 beyond |e|^2 = ln(a / b) / (1 / L_a^2 - 1 / L_r^2)
+whatever a and b are. (phi -> 0 as |e| -> inf in every case: the paper's lower bound rho of
+eq. (8) exists only on bounded error sets, Remark II.3.)
+
+Obstacle-avoiding functions (the negative gradients of Newtonian potentials, cut at the
+sensing range delta, eq. (24): rho_il = rho inside delta, 0 outside):
+
+* point obstacle s_l, eqs. (23), (25):
+      P_i = sum_l rho_il / |x_i - s_l|,   w_i = sum_l rho_il (x_i - s_l) / |x_i - s_l|^3
+* bulky obstacle with boundary B_l, eq. (26), by quadrature beta_k, weights dS_k:
+      w_i = sum_l  surface integral over B_l of rho_il (x_i - beta) / |x_i - beta|^3 dS
+  The paper models agents and obstacles as uniformly charged conductors, so the charge rho
+  of an obstacle is spread uniformly over its boundary: density rho / area(B_l), i.e. charge
+  q_k = rho dS_k / area per quadrature point, and the cut-off is applied point by point
+  (rho_ik = q_k if |x_i - beta_k| < delta). A uniformly charged sphere then acts outside
+  exactly like the point charge rho at its centre (Gauss), which keeps rho's meaning equal to
+  the point case. In 2-D the boundary is the cross-section curve (a line integral) and the
+  same 1 / r^2 kernel is used, as in eq. (25) for any n.
+
+The kernel is the 3-D Newtonian one in every dimension; at a flat boundary the field of a
+charged sheet (line) grows like 1 / h (2 lambda / h in 2-D) as the distance h -> 0, so the
+potential is infinite at the boundary (attribute (i) of section IV) as long as h is larger
+than the quadrature spacing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from mjformation.geometry.base import Obstacle
+
+_TINY = 1e-12  # [units^2] floor of squared distances: a point on a charge has no direction
+
+
+# ----------------------------------------------------------------------------- phi, eq. (6)
+@dataclass(frozen=True)
+class PhiParams:
+    """The weights of eq. (6): S_a, S_r strengths [units^2/s]; L_a, L_r ranges [units];
+    S_t [1/s * units^2], xi [1/(units^2 s)], s [1/units^2]: the optional third term."""
+
+    S_a: float
+    L_a: float
+    S_r: float
+    L_r: float
+    S_t: float = 0.0
+    xi: float = 0.0
+    s: float = 1.0
+
+    @property
+    def a(self) -> float:
+        """Attraction amplitude S_a / L_a^2 [1/s]."""
+        return self.S_a / self.L_a**2
+
+    @property
+    def b(self) -> float:
+        """Repulsion amplitude S_r / L_r^2 [1/s]."""
+        return self.S_r / self.L_r**2
+
+
+def phi(r2: np.ndarray, p: PhiParams, t: float = 0.0) -> np.ndarray:
+    """phi of eq. (6) at squared error norms ``r2`` = |e|^2 (any shape) and time t [s]."""
+    out = p.a * np.exp(-r2 / p.L_a**2) - p.b * np.exp(-r2 / p.L_r**2)
+    if p.S_t:
+        c = p.xi * t + p.s
+        out = out + p.S_t * c * np.exp(-c * r2)
+    return out
+
+
+def phi_dr2(r2: np.ndarray, p: PhiParams, t: float = 0.0) -> np.ndarray:
+    """d phi / d(|e|^2) at ``r2`` (for the Jacobian of phi(e) e)."""
+    out = (-p.a / p.L_a**2) * np.exp(-r2 / p.L_a**2) + (p.b / p.L_r**2) * np.exp(-r2 / p.L_r**2)
+    if p.S_t:
+        c = p.xi * t + p.s
+        out = out - p.S_t * c * c * np.exp(-c * r2)
+    return out
+
+
+def constraint5(p: PhiParams) -> str:
+    """"" when phi(e) > 0 for all e (constraint (5)), else why not (for an error message)."""
+    if min(p.S_a, p.L_a, p.L_r) <= 0 or p.S_r < 0:
+        return "S_a, L_a, L_r must be positive and S_r non-negative"
+    if p.L_a <= p.L_r:
+        if p.a <= p.b:
+            return (f"phi(0) = S_a/L_a^2 - S_r/L_r^2 = {p.a - p.b:.6g} <= 0, and constraint (5) "
+                    f"also needs L_a > L_r (got L_a = {p.L_a}, L_r = {p.L_r})")
+        e_star = np.sqrt(np.log(p.a / p.b) / (1.0 / p.L_a**2 - 1.0 / p.L_r**2)) \
+            if p.L_a < p.L_r else np.inf
+        return (f"constraint (5) needs L_a > L_r (got L_a = {p.L_a}, L_r = {p.L_r}): "
+                + (f"phi(e) < 0 for |e| > {e_star:.6g}" if np.isfinite(e_star) else
+                   "the two ranges are equal"))
+    if p.a <= p.b:
+        return (f"constraint (5) needs S_a/L_a^2 > S_r/L_r^2 (got {p.a:.6g} <= {p.b:.6g}): "
+                f"phi(0) = {p.a - p.b:.6g} <= 0")
+    return ""
+
+
+def pair_gain_bound(p: PhiParams, t: float = 0.0, n_grid: int = 4001) -> float:
+    """max over e of the spectral radius of d(phi(e) e)/de [1/s] (a pair's linear gain).
+
+    The Jacobian is phi I + 2 phi'(|e|^2) e e^T: eigenvalues phi (across e) and
+    phi + 2 |e|^2 phi' (along e). Evaluated on a grid of |e| up to 6 max(L_a, L_r, range of the
+    third term); used to check that the sampled loop x+ = x + dt u is stable.
+    """
+    scale = max(p.L_a, p.L_r, (1.0 / np.sqrt(p.xi * t + p.s)) if p.S_t else 0.0)
+    r = np.linspace(0.0, 6.0 * scale, n_grid)
+    r2 = r * r
+    f = phi(r2, p, t)
+    radial = f + 2.0 * r2 * phi_dr2(r2, p, t)
+    return float(max(np.abs(f).max(), np.abs(radial).max()))
+
+
+# ----------------------------------------------------------------------------- kernels
+def point_field(x: np.ndarray, centres: np.ndarray, rho: float | np.ndarray,
+                delta: float) -> np.ndarray:
+    """w (N, d) of eq. (25): sum_l rho_il (x_i - s_l) / |x_i - s_l|^3, rho_il = 0 beyond delta.
+
+    x: (N, d) agents; centres: (L, d) point obstacles s_l; rho: scalar or (L,) charges.
+    """
+    return charge_field(x, centres, np.broadcast_to(np.asarray(rho, float), (len(centres),)),
+                        delta)
+
+
+def point_potential(x: np.ndarray, centres: np.ndarray, rho: float | np.ndarray,
+                    delta: float) -> np.ndarray:
+    """P (N,) of eq. (23): sum_l rho_il / |x_i - s_l| (0 for obstacles beyond delta)."""
+    return charge_potential(x, centres, np.broadcast_to(np.asarray(rho, float),
+                                                        (len(centres),)), delta)
+
+
+def _sq_dist(x: np.ndarray, pts: np.ndarray, pts_sq: np.ndarray | None = None) -> np.ndarray:
+    """(N, K) squared distances, through |x|^2 + |p|^2 - 2 x.p (one matmul, no (N, K, d))."""
+    r2 = x @ pts.T
+    r2 *= -2.0
+    r2 += np.einsum("nd,nd->n", x, x)[:, None]
+    r2 += (np.einsum("kd,kd->k", pts, pts) if pts_sq is None else pts_sq)[None, :]
+    return np.maximum(r2, _TINY, out=r2)
+
+
+def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float,
+                 pts_sq: np.ndarray | None = None) -> np.ndarray:
+    """sum_k q_k (x_i - p_k) / |x_i - p_k|^3 over the charges within delta of x_i: (N, d).
+
+    x: (N, d); pts: (K, d) charge positions; q: (K,) charges [rho units]; pts_sq: optional
+    cached (K,) |p_k|^2.
+    """
+    if len(pts) == 0 or len(x) == 0:
+        return np.zeros_like(x, dtype=float)
+    r2 = _sq_dist(x, pts, pts_sq)
+    inside = r2 < delta * delta
+    if not inside.any():
+        return np.zeros_like(x, dtype=float)
+    r3 = np.sqrt(r2)
+    r3 *= r2
+    c = np.divide(q[None, :], r3, out=np.zeros_like(r3), where=inside)  # (N, K)
+    return x * c.sum(1)[:, None] - c @ pts
+
+
+def charge_potential(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
+    """sum_k q_k / |x_i - p_k| over the charges within delta of x_i: (N,)."""
+    if len(pts) == 0 or len(x) == 0:
+        return np.zeros(len(x))
+    r2 = _sq_dist(x, pts)
+    return np.where(r2 < delta * delta, q[None, :] / np.sqrt(r2), 0.0).sum(1)
+
+
+# ----------------------------------------------------------------------------- obstacle field
+@dataclass(frozen=True)
+class SurfaceCharges:
+    """The boundary of one bulky obstacle turned into charges (built once per run).
+
+    name; points (K, d) quadrature points beta_k (pushed out along the normals by ``inflate``);
+    charges (K,) q_k = rho dS_k / area; center0 (d,) the obstacle's centre when sampled (moving
+    obstacles translate the points by center(t) - center0); reach [units]: the largest distance
+    of a point from center0 (broad phase).
+    """
+
+    name: str
+    points: np.ndarray
+    charges: np.ndarray
+    center0: np.ndarray
+    reach: float
+
+
+def surface_charges(obstacle: Obstacle, rho: float, n_points: int,
+                    inflate: float = 0.0) -> SurfaceCharges | None:
+    """Charges for eq. (26) from ``obstacle.boundary_samples(n_points)``.
+
+    Returns None when the boundary has no measure (a point obstacle of radius 0): the caller
+    treats it as the point charge of eq. (25).
+    """
+    smp = obstacle.boundary_samples(n_points)
+    area = float(np.sum(smp.weights))
+    if not area > 0.0:
+        return None
+    pts = np.asarray(smp.points, float) + inflate * np.asarray(smp.normals, float)
+    q = rho * np.asarray(smp.weights, float) / area
+    c0 = np.asarray(obstacle.center, float).copy()
+    reach = float(np.sqrt(((pts - c0) ** 2).sum(1).max()))
+    return SurfaceCharges(obstacle.name, pts, q, c0, reach)
+
+
+class ObstacleField:
+    """The obstacle-avoiding function w (N, d) of a set of obstacles, eqs. (25)-(26).
+
+    Args:
+        obstacles: the obstacles at t = 0; rho: repulsion coefficient [units^3/s];
+        delta: sensing range [units]; model: ``auto`` (point obstacles by eq. (25), every other
+        shape by the surface integral (26)), ``point`` (every obstacle as a point charge at its
+        centre) or ``surface`` (every obstacle with a boundary by (26));
+        n_points: quadrature points asked from each boundary; inflate: push the quadrature
+        points out by this distance along the normals [units] (the agent radius plus the
+        obstacle's margin, so the potential is infinite where the agent's *surface* touches).
+        inflate_margin: add each obstacle's own ``margin`` to ``inflate``.
+
+    The quadrature is computed once here; :meth:`field` moves the points rigidly with the
+    obstacles it is given (matched by name). Large problems (agents x points > ``dense_limit``)
+    first keep, per obstacle, only the agents within delta + reach of its centre.
+    """
+
+    dense_limit = 200_000
+
+    def __init__(self, obstacles: Sequence[Obstacle], rho: float, delta: float,
+                 model: str = "auto", n_points: int = 1000, inflate: float = 0.0,
+                 inflate_margin: bool = True):
+        if model not in ("auto", "point", "surface"):
+            raise ValueError(f"model must be auto, point or surface, got {model!r}")
+        self._static = tuple(obstacles)  # kept alive, so identity means 'not moved'
+        self.rho, self.delta = float(rho), float(delta)
+        self.point_names: list[str] = []
+        point_centres: list[np.ndarray] = []
+        self.surfaces: list[SurfaceCharges] = []
+        for ob in obstacles:
+            as_point = model == "point" or (model == "auto" and getattr(ob, "kind", "") == "point")
+            sc = None
+            if not as_point:
+                grow = inflate + (float(getattr(ob, "margin", 0.0)) if inflate_margin else 0.0)
+                sc = surface_charges(ob, self.rho, n_points, grow)
+            if sc is None:
+                self.point_names.append(ob.name)
+                point_centres.append(np.asarray(ob.center, float))
+            else:
+                self.surfaces.append(sc)
+        dim = len(obstacles[0].center) if len(obstacles) else 0
+        self.point_centres = np.array(point_centres, float).reshape(-1, dim) if dim else \
+            np.zeros((0, 0))
+        # all surface charges stacked, for the one-matmul dense path
+        if self.surfaces:
+            self._pts0 = np.vstack([s.points for s in self.surfaces])
+            self._q = np.concatenate([s.charges for s in self.surfaces])
+            self._owner = np.concatenate([np.full(len(s.charges), k)
+                                          for k, s in enumerate(self.surfaces)])
+            self._centres0 = np.array([s.center0 for s in self.surfaces])
+        else:
+            self._pts0 = np.zeros((0, dim))
+            self._q = np.zeros(0)
+            self._owner = np.zeros(0, int)
+            self._centres0 = np.zeros((0, dim))
+        self._pts0_sq = np.einsum("kd,kd->k", self._pts0, self._pts0)
+        self._index = {s.name: k for k, s in enumerate(self.surfaces)}
+        self._point_index = {n: k for k, n in enumerate(self.point_names)}
+
+    @property
+    def n_charges(self) -> int:
+        """Quadrature points plus point obstacles."""
+        return len(self._q) + len(self.point_names)
+
+    def _current(self, obstacles: Sequence[Obstacle] | None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(surface points (K, d), surface centres (S, d), point centres (L, d)) now."""
+        if obstacles is None or not self._moving(obstacles):
+            return self._pts0, self._centres0, self.point_centres
+        shift = np.zeros_like(self._centres0)
+        centres = self.point_centres.copy()
+        moved = False
+        for ob in obstacles:
+            k = self._index.get(ob.name)
+            if k is not None:
+                s = np.asarray(ob.center, float) - self._centres0[k]
+                if np.any(s):
+                    shift[k] = s
+                    moved = True
+                continue
+            k = self._point_index.get(ob.name)
+            if k is not None:
+                centres[k] = ob.center
+        if not moved:
+            return self._pts0, self._centres0, centres
+        return self._pts0 + shift[self._owner], self._centres0 + shift, centres
+
+    def _moving(self, obstacles: Sequence[Obstacle]) -> bool:
+        """Whether any obstacle is away from where it was sampled (cheap identity check first:
+        a static scene passes the very objects given at reset)."""
+        return not (len(obstacles) == len(self._static)
+                    and all(a is b for a, b in zip(obstacles, self._static)))
+
+    def field(self, x: np.ndarray, obstacles: Sequence[Obstacle] | None = None) -> np.ndarray:
+        """w (N, d) at agent positions x (N, d), obstacles moved to ``obstacles`` (by name)."""
+        x = np.asarray(x, float)
+        pts, centres, pcs = self._current(obstacles)
+        w = point_field(x, pcs, self.rho, self.delta) if len(pcs) else np.zeros_like(x)
+        if not len(self._q):
+            return w
+        if len(x) * len(self._q) <= self.dense_limit:
+            sq = self._pts0_sq if pts is self._pts0 else None
+            return w + charge_field(x, pts, self._q, self.delta, sq)
+        for k, s in enumerate(self.surfaces):  # broad phase, obstacle by obstacle
+            near = ((x - centres[k]) ** 2).sum(1) < (self.delta + s.reach) ** 2
+            if np.any(near):
+                sel = self._owner == k
+                w[near] += charge_field(x[near], pts[sel], self._q[sel], self.delta)
+        return w
+
+    def potential(self, x: np.ndarray, obstacles: Sequence[Obstacle] | None = None
+                  ) -> np.ndarray:
+        """The potential P (N,) whose negative gradient is :meth:`field` (away from delta)."""
+        x = np.asarray(x, float)
+        pts, _, pcs = self._current(obstacles)
+        out = point_potential(x, pcs, self.rho, self.delta) if len(pcs) else np.zeros(len(x))
+        if len(self._q):
+            out = out + charge_potential(x, pts, self._q, self.delta)
+        return out
