@@ -46,8 +46,8 @@ class RunSpec:
 
     def with_seed(self, campaign_seed: int) -> "RunSpec":
         """This spec with its seed fixed (derived from the campaign seed if unset)."""
-        if self.seed is not None:
-            return self
+        if self.seed is not None or any(o.startswith("sim.seed=") for o in self.overrides):
+            return self  # an explicit seed (field or override) wins
         return replace(self, seed=derive_seed(campaign_seed, self.key))
 
     def all_overrides(self) -> list[str]:

@@ -37,6 +37,8 @@ class ResultStore:
         self.root = Path(root)
         self.records_dir = self.root / "records"
         self.records_dir.mkdir(parents=True, exist_ok=True)
+        for stale in self.records_dir.glob(".tmp-*.part"):  # left by a killed campaign
+            stale.unlink(missing_ok=True)
 
     def path(self, key: str) -> Path:
         return self.records_dir / f"{key}.json"
@@ -53,7 +55,7 @@ class ResultStore:
     def put(self, record: dict[str, Any]) -> Path:
         """Write ``record`` (which has a ``key``) atomically."""
         final = self.path(record["key"])
-        fd, tmp = tempfile.mkstemp(dir=self.records_dir, prefix=".tmp-", suffix=".json")
+        fd, tmp = tempfile.mkstemp(dir=self.records_dir, prefix=".tmp-", suffix=".part")
         try:
             with os.fdopen(fd, "w") as f:
                 json.dump(record, f, indent=1, default=_default)
@@ -67,7 +69,7 @@ class ResultStore:
         return final
 
     def records(self) -> Iterator[dict[str, Any]]:
-        for p in sorted(self.records_dir.glob("*.json")):
+        for p in sorted(self.records_dir.glob("[!.]*.json")):
             yield json.loads(p.read_text())
 
 

@@ -189,6 +189,8 @@ class ClfCbfLayout:
         self.gamma = 1.0 - float(np.exp(-params.cbf_rate * dt))
         self.G1 = b0
         self.G2 = a00 * b0 + a01 * b1 + b0
+        self.f2p = a00 * a00 + a01 * a10  # p_{k+2} = f2p p + f2v v + G2 u (input held)
+        self.f2v = a00 * a01 + a01 * a11
         self.c_pair = 2.0 * model.radius + params.agent_margin + params.backoff
         # LQR on one axis: V, K and the decrease rate it guarantees.
         Q = np.diag([params.q_position, params.q_velocity])
@@ -201,6 +203,7 @@ class ClfCbfLayout:
         self.alpha_lqr = alpha_lqr
         self.alpha = params.clf_decay * alpha_lqr
         self._build_pattern()
+        self._stage_data()
 
     # ------------------------------------------------------------------ pattern
     def _build_pattern(self) -> None:
@@ -267,124 +270,140 @@ class ClfCbfLayout:
             self.stage_m.append(m)
             self.stage_tail.append(np.ones(len(er_a)))
 
-    def stage_cost(self, stage: int, q0: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
-        """(P, q) of ``stage`` for the stage-0 linear term q0."""
+    # ------------------------------------------------------------------ stages
+    def _stage_data(self) -> None:
+        """Per-stage constant parts: P, and buffers for q, l, u, Ax whose tails are fixed."""
         p = self.params
-        n_p = self.M
-        n_o = self.N * self.K if stage == 2 else 0
-        diag = np.full(self.nu, 2.0)
-        diag = np.concatenate([diag, [2.0 * p.clf_slack_weight]])
-        q = q0
-        if stage >= 1:
-            diag = np.concatenate([diag, np.full(n_p + n_o, 2.0)])
-            q = np.concatenate([q0, np.full(n_p, p.pair_slack_weight),
-                                np.full(n_o, p.obstacle_slack_weight)])
-        return sp.diags(diag, format="csc"), q
+        self.stage_P: list[sp.csc_matrix] = []
+        self.stage_buf: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        for stage in (0, 1, 2):
+            n, m = self.stage_n[stage], self.stage_m[stage]
+            n_sl = n - self.n0
+            diag = np.concatenate([np.full(self.nu, 2.0), [2.0 * p.clf_slack_weight],
+                                   np.full(n_sl, 2.0)])
+            self.stage_P.append(sp.diags(diag, format="csc"))
+            q = np.zeros(n)
+            q[self.n0: self.n0 + self.M] = p.pair_slack_weight
+            q[self.n0 + self.M:] = p.obstacle_slack_weight
+            l = np.zeros(m)
+            u = np.full(m, INF)
+            Ax = np.zeros(self.stage_A[stage].nnz)
+            Ax[self.nnz0:] = self.stage_tail[stage]
+            self.stage_buf.append((q, l, u, Ax))
 
-    def stage_bounds(self, stage: int, l0: np.ndarray, u0: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray]:
-        extra = self.stage_m[stage] - self.m0
-        if extra == 0:
-            return l0, u0
-        return np.concatenate([l0, np.zeros(extra)]), np.concatenate([u0, np.full(extra, INF)])
-
-    def stage_Ax(self, stage: int, Ax0: np.ndarray) -> np.ndarray:
-        return Ax0 if stage == 0 else np.concatenate([Ax0, self.stage_tail[stage]])
+    def stage_data(self, stage: int, vals: "StepValues"
+                   ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(P, q, l, u, Ax) of ``stage`` for this step's stage-0 values."""
+        if stage == 0:
+            return self.stage_P[0], vals.q, vals.l, vals.u, vals.Ax
+        q, l, u, Ax = self.stage_buf[stage]
+        q[: self.n0] = vals.q
+        l[: self.m0] = vals.l
+        u[: self.m0] = vals.u
+        Ax[: self.nnz0] = vals.Ax
+        return self.stage_P[stage], q, l, u, Ax
 
     # ------------------------------------------------------------------ values
     def values(self, p: np.ndarray, v: np.ndarray, ref: RefSample, ref_velocity: np.ndarray,
-               ) -> StepValues:
+               ) -> "StepValues":
         """Stage-0 values for positions p, velocities v (N, d) and the reference."""
         prm = self.params
         a00, a01, a10, a11, b0, b1 = self.a00, self.a01, self.a10, self.a11, self.b0, self.b1
         mdl = self.model
-        N, d, K, M = self.N, self.d, self.K, self.M
+        N, d, K, M, nu = self.N, self.d, self.K, self.M, self.nu
         gam = self.gamma
-        # --- CLF
+        coo = np.empty(self.nnz0)
+        l = np.empty(self.m0)
+        u = np.empty(self.m0)
+        # --- CLF (row 0, COO [0, nu + 1))
         ep = p - ref.positions
         ev = v - ref_velocity
-        a_ref = ref.accelerations
         kp, kv = self.K_axis
         ut_nom = -(kp * ep + kv * ev)
-        u_nom = a_ref + ut_nom
+        u_nom = ref.accelerations + ut_nom
         P00, P01, P11 = self.P_axis[0, 0], self.P_axis[0, 1], self.P_axis[1, 1]
-        V = float(np.sum(P00 * ep * ep + 2.0 * P01 * ep * ev + P11 * ev * ev))
+        V = float(np.sum(ep * (P00 * ep + 2.0 * P01 * ev) + P11 * ev * ev))
         epn = a00 * ep + a01 * ev + b0 * ut_nom
         evn = a10 * ep + a11 * ev + b1 * ut_nom
-        V_nom = float(np.sum(P00 * epn * epn + 2.0 * P01 * epn * evn + P11 * evn * evn))
-        g = 2.0 * (b0 * (P00 * epn + P01 * evn) + b1 * (P01 * epn + P11 * evn))
+        wp = P00 * epn + P01 * evn
+        wv = P01 * epn + P11 * evn
+        V_nom = float(np.sum(epn * wp + evn * wv))
+        g = (2.0 * b0) * wp + (2.0 * b1) * wv
         nu_s = max(V, 1.0)
-        clf_ub = ((1.0 - self.alpha) * V - V_nom + float(np.sum(g * u_nom))) / nu_s
-        # --- box: input and next-step velocity
+        coo[:nu] = g.ravel()
+        coo[:nu] /= nu_s
+        coo[nu] = -1.0
+        l[0] = -INF
+        u[0] = ((1.0 - self.alpha) * V - V_nom + float(np.sum(g * u_nom))) / nu_s
+        # --- box (rows 1..nu): input and next-step velocity
         umax, vmax = mdl.max_input, mdl.max_velocity
         vfree = a10 * p + a11 * v
-        lo = np.clip((-vmax - vfree) / b1, -umax, umax)
-        hi = np.clip((vmax - vfree) / b1, -umax, umax)
+        np.clip((-vmax - vfree) / b1, -umax, umax, out=l[1: nu + 1].reshape(N, d))
+        np.clip((vmax - vfree) / b1, -umax, umax, out=u[1: nu + 1].reshape(N, d))
+        coo[nu + 1: 2 * nu + 1] = 1.0
+        c = 2 * nu + 1
+        r = nu + 1
         # --- free predictions
         F1 = a00 * p + a01 * v
-        F2 = (a00 * a00 + a01 * a10) * p + (a00 * a01 + a01 * a11) * v
-        vals = [g.ravel() / nu_s, [-1.0], np.ones(self.nu)]
-        lows = [[-INF], lo.ravel()]
-        ups = [[clf_ub], hi.ravel()]
-        o_coef = [self.G1, self.G2 - (1.0 - gam) * self.G1]
+        F2 = self.f2p * p + self.f2v * v
+        c1, c2 = self.G1, self.G2 - (1.0 - gam) * self.G1
         # --- obstacle slots
         if K > 0:
+            nk = N * K
             slots = nearest_slots(p, self.table, K, prm.sensing_range)
             n, b = slot_halfspaces(p, slots, self.table)
             active = slots >= 0
             h0 = np.einsum("nkd,nd->nk", n, p) - b
             h1 = np.einsum("nkd,nd->nk", n, F1) - b
-            h2 = np.einsum("nkd,nd->nk", n, F2) - b
             if np.any(self.table.velocities):
                 vo = self.table.velocities[np.maximum(slots, 0)] * active[..., None]
                 nvo = np.einsum("nkd,nkd->nk", n, vo) * mdl.dt
-                h1 = h1 - nvo
-                h2 = h2 - 2.0 * nvo
-            lb1 = np.where(active, (1.0 - gam) * h0 - h1, -INF)
-            vals.append((o_coef[0] * n).ravel())
-            lows.append(lb1.ravel())
-            ups.append(np.full(N * K, INF))
+            else:
+                nvo = 0.0
+            h1 = h1 - nvo
+            coo[c: c + nk * d] = (c1 * n).ravel()
+            l[r: r + nk] = np.where(active, (1.0 - gam) * h0 - h1, -INF).ravel()
+            u[r: r + nk] = INF
+            c += nk * d
+            r += nk
             if self.orders == 2:
-                lb2 = np.where(active, (1.0 - gam) * h1 - h2, -INF)
-                vals.append((o_coef[1] * n).ravel())
-                lows.append(lb2.ravel())
-                ups.append(np.full(N * K, INF))
-        else:
-            for _ in range(self.orders):
-                vals.append(np.zeros(0))
+                h2 = np.einsum("nkd,nd->nk", n, F2) - b - 2.0 * nvo
+                coo[c: c + nk * d] = (c2 * n).ravel()
+                l[r: r + nk] = np.where(active, (1.0 - gam) * h1 - h2, -INF).ravel()
+                u[r: r + nk] = INF
+                c += nk * d
+                r += nk
         # --- pairs
         if M > 0:
             I, J = self.pairs.I, self.pairs.J
             n, dist = unit_pairs(p[I] - p[J])
-            c = self.c_pair
-            h0 = dist - c
-            h1 = np.einsum("md,md->m", n, F1[I] - F1[J]) - c
-            h2 = np.einsum("md,md->m", n, F2[I] - F2[J]) - c
+            cp = self.c_pair
+            h0 = dist - cp
+            h1 = np.einsum("md,md->m", n, F1[I] - F1[J]) - cp
             active = h0 <= prm.sensing_range
             coef = np.concatenate([n, -n], axis=1)
-            vals.append((o_coef[0] * coef).ravel())
-            lows.append(np.where(active, (1.0 - gam) * h0 - h1, -INF))
-            ups.append(np.full(M, INF))
+            coo[c: c + 2 * M * d] = (c1 * coef).ravel()
+            l[r: r + M] = np.where(active, (1.0 - gam) * h0 - h1, -INF)
+            u[r: r + M] = INF
+            c += 2 * M * d
+            r += M
             if self.orders == 2:
-                vals.append((o_coef[1] * coef).ravel())
-                lows.append(np.where(active, (1.0 - gam) * h1 - h2, -INF))
-                ups.append(np.full(M, INF))
-        coo = np.concatenate(vals)
-        l = np.concatenate(lows)
-        u = np.concatenate(ups)
+                h2 = np.einsum("md,md->m", n, F2[I] - F2[J]) - cp
+                coo[c: c + 2 * M * d] = (c2 * coef).ravel()
+                l[r: r + M] = np.where(active, (1.0 - gam) * h1 - h2, -INF)
+                u[r: r + M] = INF
+        q = np.zeros(self.n0)
         if prm.objective == "nominal":
-            q = np.concatenate([-2.0 * u_nom.ravel(), [0.0]])
-        else:
-            q = np.zeros(self.n0)
+            q[:nu] = -2.0 * u_nom.ravel()
         return StepValues(q=q, Ax=coo[self.perm0], l=l, u=u, u_nom=u_nom, clf_scale=nu_s)
 
-    def matrices(self, vals: StepValues, stage: int = 0) -> QpMatrices:
+    def matrices(self, vals: "StepValues", stage: int = 0) -> QpMatrices:
         """The full sparse QP of ``stage`` for these values (for tests and the bench)."""
-        P, q = self.stage_cost(stage, vals.q)
+        P, q, l, u, Ax = self.stage_data(stage, vals)
         A = self.stage_A[stage].copy()
-        A.data = self.stage_Ax(stage, vals.Ax).copy()
-        l, u = self.stage_bounds(stage, vals.l, vals.u)
-        return QpMatrices(P=sp.triu(P, format="csc"), q=q, A=A, l=l, u=u)
+        A.data = Ax.copy()
+        return QpMatrices(P=sp.triu(P, format="csc"), q=q.copy(), A=A, l=l.copy(),
+                          u=u.copy())
 
 
 def build_clf_cbf_qp(model: AgentModel, positions: np.ndarray, velocities: np.ndarray,
@@ -466,9 +485,7 @@ class ClfCbfController(Controller):
         lay = self.layout
         assert lay is not None
         qp = self.qps[stage]
-        P, q = lay.stage_cost(stage, vals.q)
-        l, u = lay.stage_bounds(stage, vals.l, vals.u)
-        Ax = lay.stage_Ax(stage, vals.Ax)
+        P, q, l, u, Ax = lay.stage_data(stage, vals)
         if qp is None:
             A = lay.stage_A[stage].copy()
             A.data = Ax.copy()

@@ -64,6 +64,7 @@ from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_gr
     make_graph
 
 DRIFTS = ("reference", "paper", "none")
+_ANALYTIC_INFO = SolveInfo(status=ANALYTIC)  # frozen: one instance serves every step
 
 
 @dataclass(frozen=True)
@@ -213,6 +214,11 @@ class HinfController(Controller):
             self._scenario_error(f"the paper drift needs d = {self.dim} rows/components",
                                  "hinf.drift_matrix", p.drift_matrix)
         self._off = 1.0 - np.eye(self.n)
+        self._iu = np.triu_indices(self.n, 1)
+        self._y1 = np.ones((self.n, self.dim + 1))
+        pp = self.phi_p
+        self._exp_rates = np.array([-1.0 / pp.L_a**2, -1.0 / pp.L_r**2])[:, None, None]
+        self._amps = np.array([pp.a, -pp.b])
         self._dense_cache: dict[int, np.ndarray] = {}
         self._t_end = setup.n_steps * self.dt
         if p.check_sampling:
@@ -265,9 +271,8 @@ class HinfController(Controller):
         x = obs.positions
         ref = obs.reference
         t = obs.t
-        n = self.n
         act = obs.active
-        all_active = act is None or bool(np.all(act))
+        all_active = act is None or bool(act.all())
         mask = obs.neighbours
         y = x - ref.offsets  # e_ij = y_j - y_i
         if self.sparse:
@@ -277,60 +282,84 @@ class HinfController(Controller):
         # group motion f(t, x)
         if p.drift == "reference":
             ff = ref.velocities if p.feedforward == "slot" else ref.centre_velocity[None, :]
-            f = ff + p.tracking_gain * (ref.positions - x)
+            f = ref.positions - x
+            f *= p.tracking_gain
+            f += ff
             if not all_active:
                 follow = ref.centre_velocity[None, :] if p.dismissed == "follow" else 0.0
                 f = np.where(act[:, None], f, follow)
+            u += f
         elif p.drift == "paper":
-            f = x @ self.F.T + self.amp * np.cos(self.freq * t + self.phase)
+            f = x @ self.F.T
+            f += self.amp * np.cos(self.freq * t + self.phase)
             if not all_active and p.dismissed == "stop":
                 f = np.where(act[:, None], f, 0.0)
-        else:
-            f = 0.0
-        u = u + f
+            u += f
         w_sq = 0.0
         if self.field is not None:
             w = self.field.field(x, obs.obstacles)
             w_sq = float(np.einsum("nd,nd->", w, w))
-            u = u + p.C * w
-        sat = bool(np.any(np.abs(u) > self.bound))
+            if p.C != 1.0:
+                w *= p.C
+            u += w
+        sat = float(np.abs(u).max()) > self.bound
         if sat:
-            u = np.clip(u, -self.bound, self.bound)
+            np.clip(u, -self.bound, self.bound, out=u)
         self._record(obs.step, rho_min, w_sq, sat)
-        return Command(u=u, kind=VELOCITY, info=SolveInfo(status=ANALYTIC))
+        return Command(u=u, kind=VELOCITY, info=_ANALYTIC_INFO)
 
-    def _dense_links(self, t: float) -> tuple[np.ndarray, int]:
-        """(J weights (N, N) with zero diagonal, a cache key) of the static graph at t."""
+    def _dense_links(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(J weights (N, N) with zero diagonal, their row sums (N,), any link weight > 0) of
+        the static graph at t, cached per graph."""
         links = self.graph.links(t)
-        key = id(links)
-        W = self._dense_cache.get(key)
-        if W is None:
+        hit = self._dense_cache.get(id(links))
+        if hit is None:
             W = links.dense(self.n)
-            self._dense_cache[key] = W
-        return W, key
+            hit = (W, W.sum(1), bool(W.any()), (W > 0).astype(float), links)
+            self._dense_cache[id(links)] = hit  # keeps links alive: ids stay unique
+        return hit[0], hit[1], hit[2], hit[3]
 
     def _pairs_dense(self, x, y, t, act, all_active, mask):
         p = self.params
-        Jw, _ = self._dense_links(t)
-        W = self._off if p.formation_pairs == "all" else (Jw > 0).astype(float)
-        if mask is not None:
-            W = W * mask
-            Jw = Jw * mask
-        if not all_active:
-            a = act.astype(float)
-            aa = a[:, None] * a[None, :]
-            W = W * aa
-            Jw = Jw * aa
-        sq = np.einsum("nd,nd->n", y, y)
-        r2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * (y @ y.T), 0.0)
-        ph = phi(r2, self.phi_p, t)
+        Jw, Jrow, has_j, linked = self._dense_links(t)
+        W = self._off if p.formation_pairs == "all" else linked
+        general = mask is not None or not all_active
+        if general:
+            if mask is not None:
+                W = W * mask
+                Jw = Jw * mask
+            if not all_active:
+                a = act.astype(float)
+                aa = a[:, None] * a[None, :]
+                W = W * aa
+                Jw = Jw * aa
+            Jrow = Jw.sum(1)
+            has_j = bool(Jw.any())
+        D = y[None, :, :] - y[:, None, :]  # D[i, j] = e_ij (N, N, d)
+        r2 = np.einsum("ijd,ijd->ij", D, D)
+        ph = self._phi(r2, t)
         M = W * ph
-        u = M @ y - M.sum(1)[:, None] * y
-        if Jw.any():
-            u = u + Jw @ x - Jw.sum(1)[:, None] * x
-        on = W > 0
-        rho_min = float(ph[on].min()) if on.any() else np.inf
+        y1 = self._y1  # [y, 1]: one product gives sum_j M_ij y_j and sum_j M_ij
+        y1[:, :-1] = y
+        R = M @ y1
+        u = R[:, :-1]
+        u -= R[:, -1:] * y
+        if has_j:
+            u += Jw @ x
+            u -= Jrow[:, None] * x
+        if general or p.formation_pairs != "all":
+            on = W > 0
+            rho_min = float(ph[on].min()) if on.any() else np.inf
+        else:
+            rho_min = float(ph[self._iu].min()) if self.n > 1 else np.inf
         return u, rho_min
+
+    def _phi(self, r2: np.ndarray, t: float) -> np.ndarray:
+        """phi at r2 (N, N): both Gaussians from one exp call (the hot path of eq. (6))."""
+        if self.phi_p.S_t:
+            return phi(r2, self.phi_p, t)
+        E = np.exp(r2[None] * self._exp_rates)
+        return (self._amps @ E.reshape(2, -1)).reshape(r2.shape)
 
     def _pairs_sparse(self, x, y, t, act, all_active, mask):
         p = self.params

@@ -131,42 +131,99 @@ def point_field(x: np.ndarray, centres: np.ndarray, rho: float | np.ndarray,
 
     x: (N, d) agents; centres: (L, d) point obstacles s_l; rho: scalar or (L,) charges.
     """
-    return charge_field(x, centres, np.broadcast_to(np.asarray(rho, float), (len(centres),)),
-                        delta)
+    q = np.broadcast_to(np.asarray(rho, float), (len(centres),))
+    return ChargeSet(np.asarray(centres, float).reshape(len(q), -1), q).field(
+        np.asarray(x, float), delta)
 
 
 def point_potential(x: np.ndarray, centres: np.ndarray, rho: float | np.ndarray,
                     delta: float) -> np.ndarray:
     """P (N,) of eq. (23): sum_l rho_il / |x_i - s_l| (0 for obstacles beyond delta)."""
-    return charge_potential(x, centres, np.broadcast_to(np.asarray(rho, float),
-                                                        (len(centres),)), delta)
+    q = np.broadcast_to(np.asarray(rho, float), (len(centres),))
+    return ChargeSet(np.asarray(centres, float).reshape(len(q), -1), q).potential(
+        np.asarray(x, float), delta)
 
 
-def _sq_dist(x: np.ndarray, pts: np.ndarray, pts_sq: np.ndarray | None = None) -> np.ndarray:
-    """(N, K) squared distances, through |x|^2 + |p|^2 - 2 x.p (one matmul, no (N, K, d))."""
+def _sq_dist(x: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(N, K) squared distances |x_i - p_k|^2, floored at a tiny value."""
     r2 = x @ pts.T
     r2 *= -2.0
     r2 += np.einsum("nd,nd->n", x, x)[:, None]
-    r2 += (np.einsum("kd,kd->k", pts, pts) if pts_sq is None else pts_sq)[None, :]
+    r2 += np.einsum("kd,kd->k", pts, pts)[None, :]
     return np.maximum(r2, _TINY, out=r2)
 
 
-def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float,
-                 pts_sq: np.ndarray | None = None) -> np.ndarray:
+class ChargeSet:
+    """Charges q (K,) at points p (K, d), laid out for two matmuls per evaluation.
+
+    |x - p|^2 = [x, |x|^2, 1] . [-2 p, 1, |p|^2] gives all (N, K) squared distances in one
+    product, and [sum_k c_ik, sum_k c_ik p_k] = c [q, q p] the two sums of the field in another,
+    so the (N, K) work is a handful of elementwise passes (no (N, K, d) array).
+    """
+
+    def __init__(self, points: np.ndarray, charges: np.ndarray):
+        self.points = np.asarray(points, float)
+        self.charges = np.asarray(charges, float)
+        k, d = self.points.shape
+        self.dim = d
+        self._B = np.empty((d + 2, k))
+        self._B[:d] = -2.0 * self.points.T
+        self._B[d] = 1.0
+        self._B[d + 1] = np.einsum("kd,kd->k", self.points, self.points)
+        self._Q = np.empty((k, d + 1))
+        self._Q[:, 0] = self.charges
+        self._Q[:, 1:] = self.charges[:, None] * self.points
+
+    def __len__(self) -> int:
+        return len(self.charges)
+
+    def sq_dist(self, x: np.ndarray) -> np.ndarray:
+        """(N, K) squared distances, floored at a tiny value."""
+        n, d = x.shape
+        X = np.empty((n, d + 2))
+        X[:, :d] = x
+        X[:, d] = np.einsum("nd,nd->n", x, x)
+        X[:, d + 1] = 1.0
+        r2 = X @ self._B
+        return np.maximum(r2, _TINY, out=r2)
+
+    def field(self, x: np.ndarray, delta: float) -> np.ndarray:
+        """sum_k q_k (x_i - p_k) / |x_i - p_k|^3 over the charges within delta: (N, d)."""
+        if len(self.charges) == 0 or len(x) == 0:
+            return np.zeros_like(x, dtype=float)
+        r2 = self.sq_dist(x)
+        far = r2 >= delta * delta
+        if far.all():
+            return np.zeros_like(x, dtype=float)
+        r2[far] = np.inf  # 1 / inf = 0: the cut-off of eq. (24) without a masked divide
+        r3 = np.sqrt(r2)
+        r3 *= r2
+        np.reciprocal(r3, out=r3)
+        S = r3 @ self._Q  # (N, 1 + d): sum_k q_k / r^3 and sum_k q_k p_k / r^3
+        return x * S[:, :1] - S[:, 1:]
+
+    def potential(self, x: np.ndarray, delta: float) -> np.ndarray:
+        """sum_k q_k / |x_i - p_k| over the charges within delta: (N,)."""
+        if len(self.charges) == 0 or len(x) == 0:
+            return np.zeros(len(x))
+        r2 = self.sq_dist(x)
+        r2[r2 >= delta * delta] = np.inf
+        return (1.0 / np.sqrt(r2)) @ self.charges
+
+    def translated(self, offset: np.ndarray) -> "ChargeSet":
+        return ChargeSet(self.points + offset, self.charges)
+
+
+def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
     """sum_k q_k (x_i - p_k) / |x_i - p_k|^3 over the charges within delta of x_i: (N, d).
 
-    x: (N, d); pts: (K, d) charge positions; q: (K,) charges [rho units]; pts_sq: optional
-    cached (K,) |p_k|^2.
+    x: (N, d); pts: (K, d) charge positions; q: (K,) charges [rho units]. (The reference
+    implementation; :class:`ChargeSet` is the fast one.)
     """
     if len(pts) == 0 or len(x) == 0:
         return np.zeros_like(x, dtype=float)
-    r2 = _sq_dist(x, pts, pts_sq)
-    inside = r2 < delta * delta
-    if not inside.any():
-        return np.zeros_like(x, dtype=float)
-    r3 = np.sqrt(r2)
-    r3 *= r2
-    c = np.divide(q[None, :], r3, out=np.zeros_like(r3), where=inside)  # (N, K)
+    r2 = _sq_dist(x, pts)
+    c = np.where(r2 < delta * delta, q[None, :] / (r2 * np.sqrt(r2)), 0.0)  # (N, K)
     return x * c.sum(1)[:, None] - c @ pts
 
 
@@ -228,8 +285,9 @@ class ObstacleField:
         inflate_margin: add each obstacle's own ``margin`` to ``inflate``.
 
     The quadrature is computed once here; :meth:`field` moves the points rigidly with the
-    obstacles it is given (matched by name). Large problems (agents x points > ``dense_limit``)
-    first keep, per obstacle, only the agents within delta + reach of its centre.
+    obstacles it is given (matched by name; a static scene passes the very objects given here,
+    recognised by identity). Large problems (agents x points > ``dense_limit``) first keep,
+    per obstacle, only the agents within delta + reach of its centre.
     """
 
     dense_limit = 200_000
@@ -255,82 +313,76 @@ class ObstacleField:
                 point_centres.append(np.asarray(ob.center, float))
             else:
                 self.surfaces.append(sc)
-        dim = len(obstacles[0].center) if len(obstacles) else 0
-        self.point_centres = np.array(point_centres, float).reshape(-1, dim) if dim else \
-            np.zeros((0, 0))
-        # all surface charges stacked, for the one-matmul dense path
-        if self.surfaces:
-            self._pts0 = np.vstack([s.points for s in self.surfaces])
-            self._q = np.concatenate([s.charges for s in self.surfaces])
-            self._owner = np.concatenate([np.full(len(s.charges), k)
-                                          for k, s in enumerate(self.surfaces)])
-            self._centres0 = np.array([s.center0 for s in self.surfaces])
-        else:
-            self._pts0 = np.zeros((0, dim))
-            self._q = np.zeros(0)
-            self._owner = np.zeros(0, int)
-            self._centres0 = np.zeros((0, dim))
-        self._pts0_sq = np.einsum("kd,kd->k", self._pts0, self._pts0)
-        self._index = {s.name: k for k, s in enumerate(self.surfaces)}
+        self.dim = len(obstacles[0].center) if len(obstacles) else 0
+        self.point_centres = np.array(point_centres, float).reshape(len(point_centres),
+                                                                    self.dim)
+        self._sets = [ChargeSet(sc.points, sc.charges) for sc in self.surfaces]
+        self._all = ChargeSet(np.vstack([sc.points for sc in self.surfaces]),
+                              np.concatenate([sc.charges for sc in self.surfaces])) \
+            if self.surfaces else None
+        self._points = ChargeSet(self.point_centres, np.full(len(self.point_centres), self.rho))
+        self._centres0 = np.array([sc.center0 for sc in self.surfaces]).reshape(
+            len(self.surfaces), self.dim)
+        self._index = {sc.name: k for k, sc in enumerate(self.surfaces)}
         self._point_index = {n: k for k, n in enumerate(self.point_names)}
 
     @property
     def n_charges(self) -> int:
         """Quadrature points plus point obstacles."""
-        return len(self._q) + len(self.point_names)
+        return sum(len(cs) for cs in self._sets) + len(self.point_names)
 
-    def _current(self, obstacles: Sequence[Obstacle] | None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(surface points (K, d), surface centres (S, d), point centres (L, d)) now."""
-        if obstacles is None or not self._moving(obstacles):
-            return self._pts0, self._centres0, self.point_centres
-        shift = np.zeros_like(self._centres0)
-        centres = self.point_centres.copy()
+    def charges(self, obstacles: Sequence[Obstacle] | None = None
+                ) -> tuple[list[ChargeSet], ChargeSet | None, np.ndarray, ChargeSet]:
+        """(per-obstacle surface charge sets, all of them in one set or None when moved,
+        surface centres (S, d), the point charges) with the obstacles at ``obstacles``."""
+        if obstacles is None or (len(obstacles) == len(self._static) and all(
+                a is b for a, b in zip(obstacles, self._static))):
+            return self._sets, self._all, self._centres0, self._points
+        sets = list(self._sets)
+        centres = self._centres0.copy()
+        pcs = self.point_centres.copy()
         moved = False
         for ob in obstacles:
             k = self._index.get(ob.name)
             if k is not None:
-                s = np.asarray(ob.center, float) - self._centres0[k]
-                if np.any(s):
-                    shift[k] = s
+                shift = np.asarray(ob.center, float) - self._centres0[k]
+                if np.any(shift):
+                    sets[k] = self._sets[k].translated(shift)
+                    centres[k] = self._centres0[k] + shift
                     moved = True
                 continue
             k = self._point_index.get(ob.name)
             if k is not None:
-                centres[k] = ob.center
-        if not moved:
-            return self._pts0, self._centres0, centres
-        return self._pts0 + shift[self._owner], self._centres0 + shift, centres
-
-    def _moving(self, obstacles: Sequence[Obstacle]) -> bool:
-        """Whether any obstacle is away from where it was sampled (cheap identity check first:
-        a static scene passes the very objects given at reset)."""
-        return not (len(obstacles) == len(self._static)
-                    and all(a is b for a, b in zip(obstacles, self._static)))
+                pcs[k] = ob.center
+        points = self._points if np.array_equal(pcs, self.point_centres) else \
+            ChargeSet(pcs, self._points.charges)
+        return sets, (None if moved else self._all), centres, points
 
     def field(self, x: np.ndarray, obstacles: Sequence[Obstacle] | None = None) -> np.ndarray:
         """w (N, d) at agent positions x (N, d), obstacles moved to ``obstacles`` (by name)."""
         x = np.asarray(x, float)
-        pts, centres, pcs = self._current(obstacles)
-        w = point_field(x, pcs, self.rho, self.delta) if len(pcs) else np.zeros_like(x)
-        if not len(self._q):
+        sets, combined, centres, points = self.charges(obstacles)
+        w = points.field(x, self.delta)
+        if not sets:
             return w
-        if len(x) * len(self._q) <= self.dense_limit:
-            sq = self._pts0_sq if pts is self._pts0 else None
-            return w + charge_field(x, pts, self._q, self.delta, sq)
-        for k, s in enumerate(self.surfaces):  # broad phase, obstacle by obstacle
-            near = ((x - centres[k]) ** 2).sum(1) < (self.delta + s.reach) ** 2
+        if combined is not None and len(x) * len(combined) <= self.dense_limit:
+            return w + combined.field(x, self.delta)
+        for k, cs in enumerate(sets):
+            if len(x) * len(cs) <= self.dense_limit:
+                w += cs.field(x, self.delta)
+                continue
+            # broad phase: only the agents that can see a point of this obstacle
+            near = ((x - centres[k]) ** 2).sum(1) < (self.delta + self.surfaces[k].reach) ** 2
             if np.any(near):
-                sel = self._owner == k
-                w[near] += charge_field(x[near], pts[sel], self._q[sel], self.delta)
+                w[near] += cs.field(x[near], self.delta)
         return w
 
     def potential(self, x: np.ndarray, obstacles: Sequence[Obstacle] | None = None
                   ) -> np.ndarray:
         """The potential P (N,) whose negative gradient is :meth:`field` (away from delta)."""
         x = np.asarray(x, float)
-        pts, _, pcs = self._current(obstacles)
-        out = point_potential(x, pcs, self.rho, self.delta) if len(pcs) else np.zeros(len(x))
-        if len(self._q):
-            out = out + charge_potential(x, pts, self._q, self.delta)
+        sets, _, _, points = self.charges(obstacles)
+        out = points.potential(x, self.delta)
+        for cs in sets:
+            out = out + cs.potential(x, self.delta)
         return out

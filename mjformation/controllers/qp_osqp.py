@@ -75,9 +75,11 @@ def row_violation(A: sp.spmatrix, z: np.ndarray, l: np.ndarray, u: np.ndarray) -
 @dataclass(frozen=True)
 class QpSolution:
     """x (n,), y (m,) primal/dual (copies); status: OSQP's word; status_val: its code;
-    iterations; solve_time [s] (wall time of the update-free solve call); trusted (see the
-    module docstring); violation: max row violation of x (computed here); infeasible: OSQP
-    returned a primal infeasibility certificate."""
+    iterations; solve_time [s] (wall time of the solve call); trusted (see the module
+    docstring); violation: max row violation of x recomputed from the matrices when the trust
+    rule needs it (status ``solved inaccurate``; inf for a non-finite x, NaN otherwise: callers
+    check the input they return with :func:`row_violation`); infeasible: OSQP returned a
+    primal infeasibility certificate."""
 
     x: np.ndarray
     y: np.ndarray
@@ -129,7 +131,7 @@ class OsqpQp:
                u: np.ndarray | None = None, Ax: np.ndarray | None = None) -> None:
         """New values: q (n,), l, u (m,), Ax (nnz(A),) in ``self.A.data`` order."""
         if q is not None:
-            self.q = q
+            self.q = np.array(q, float)
         if l is not None:
             self.l = np.maximum(l, -OSQP_INF)
         if u is not None:
@@ -175,7 +177,11 @@ class OsqpQp:
         elapsed = time.perf_counter() - t0
         code = int(info.status_val)
         finite = bool(np.all(np.isfinite(x)))
-        violation = row_violation(self.A, x, self.l, self.u) if finite else float("inf")
+        violation = float("nan")
+        if not finite:
+            violation = float("inf")
+        elif code == _INACCURATE:  # only then is the check part of the trust rule
+            violation = row_violation(self.A, x, self.l, self.u)
         trusted = finite and (code == _SOLVED
                               or (code == _INACCURATE and violation <= self.accept_violation))
         if trusted:

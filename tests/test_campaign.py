@@ -1,0 +1,124 @@
+"""Campaigns: identical results on every executor, resume after a kill, failures recorded."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from mjformation.campaign.compare import compare_specs
+from mjformation.campaign.grid import grid_specs, load_campaign, parse_grid_args
+from mjformation.campaign.runner import run_campaign
+from mjformation.campaign.spec import RunSpec, derive_seed
+from mjformation.campaign.worker import TIMING_KEYS
+from mjformation.errors import ScenarioError
+
+from .conftest import ROOT, SCENES
+
+
+def comparable(record):
+    """The parts of a record that must not depend on the executor."""
+    m = {k: v for k, v in record["metrics"].items() if k not in TIMING_KEYS}
+    return record["key"], record["status"], record["trajectory_sha256"], json.dumps(m,
+                                                                                   sort_keys=True)
+
+
+def thesis_grid():
+    specs = compare_specs("thesis")
+    assert len(specs) == 30
+    # keep the suite fast: the full grid, 60 steps each
+    return [RunSpec(**{**s.__dict__, "overrides": s.overrides + ("sim.steps=60",)})
+            for s in specs]
+
+
+def test_spec_key_is_stable_and_content_based(tmp_path):
+    a = RunSpec(scenario=str(SCENES / "wave_one.yaml"), overrides=("sim.steps=5",),
+                controller="lqr")
+    b = RunSpec(scenario=str(SCENES / "wave_one.yaml"), overrides=("sim.steps=5",),
+                controller="lqr", label="another label")
+    assert a.key == b.key  # labels do not change results
+    copy = tmp_path / "copy.yaml"
+    copy.write_text((SCENES / "wave_one.yaml").read_text())
+    assert RunSpec(scenario=str(copy), overrides=("sim.steps=5",), controller="lqr").key == a.key
+    assert RunSpec(scenario=str(copy), overrides=("sim.steps=6",), controller="lqr").key != a.key
+    assert derive_seed(0, a.key) == derive_seed(0, a.key) != derive_seed(1, a.key)
+
+
+@pytest.mark.ray
+def test_thesis_grid_identical_on_serial_local_ray(tmp_path):
+    specs = thesis_grid()
+    serial = run_campaign(specs, tmp_path / "serial", "serial", progress=False)
+    local = run_campaign(specs, tmp_path / "local", "local", workers=2, progress=False)
+    assert not serial.failures, [r.get("error") for r in serial.failures]
+    ref = [comparable(r) for r in serial.records]
+    assert [comparable(r) for r in local.records] == ref
+    pytest.importorskip("ray")
+    ray_res = run_campaign(specs, tmp_path / "ray", "ray", workers=2, progress=False)
+    assert [comparable(r) for r in ray_res.records] == ref
+
+
+def test_killed_campaign_resumes_without_rerunning(tmp_path):
+    grid = {"sim.seed": list(range(8)), "lqr.q": [1.0, 10.0]}
+    campaign = tmp_path / "c.yaml"
+    campaign.write_text(json.dumps({"base": str(SCENES / "wave_many.yaml"), "seed": 3,
+                                    "plants": ["mujoco"], "grid": grid}))
+    out = tmp_path / "killed"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    proc = subprocess.Popen([sys.executable, "-m", "mjformation.cli", "campaign", str(campaign),
+                             "--out", str(out), "--executor", "local", "--workers", "2",
+                             "--quiet"], cwd=ROOT, env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    records = out / "records"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if records.is_dir() and len(list(records.glob("*.json"))) >= 3:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole campaign, workers included
+    proc.wait()
+    before = {p.name: p.read_bytes() for p in records.glob("[!.]*.json")}
+    assert 3 <= len(before) < 16, len(before)
+    for text in before.values():
+        json.loads(text)  # every record present is complete
+    _, specs = load_campaign(campaign)
+    resumed = run_campaign(specs, out, "local", workers=2, resume=True, campaign_seed=3,
+                           progress=False)
+    assert resumed.ran == 16 - len(before) and resumed.skipped == len(before)
+    for name, text in before.items():  # finished runs were not touched
+        assert (records / name).read_bytes() == text
+    fresh = run_campaign(specs, tmp_path / "fresh", "serial", campaign_seed=3, progress=False)
+    assert [comparable(r) for r in resumed.records] == [comparable(r) for r in fresh.records]
+
+
+def test_failing_run_is_recorded_and_others_complete(tmp_path):
+    good = RunSpec(scenario=str(SCENES / "wave_one.yaml"), overrides=("sim.steps=10",),
+                   controller="lqr", plant="linear", label="good")
+    # hinf drives single integrators: on double-integrator agents the run raises at start
+    bad = RunSpec(scenario=str(SCENES / "wave_one.yaml"), overrides=("sim.steps=10",),
+                  controller="hinf", plant="linear", label="bad")
+    res = run_campaign([bad, good], tmp_path / "c", "local", workers=2, progress=False)
+    status = {r["spec"]["label"]: r["status"] for r in res.records}
+    assert status == {"bad": "failed", "good": "ok"}
+    assert "single_integrator" in res.failures[0]["error"]
+
+
+def test_fresh_folder_required_without_resume(tmp_path):
+    spec = RunSpec(scenario=str(SCENES / "wave_one.yaml"), overrides=("sim.steps=5",),
+                   controller="lqr", plant="linear")
+    run_campaign([spec], tmp_path, "serial", progress=False)
+    with pytest.raises(ScenarioError, match="--resume"):
+        run_campaign([spec], tmp_path, "serial", progress=False)
+    again = run_campaign([spec], tmp_path, "serial", resume=True, progress=False)
+    assert again.ran == 0 and again.skipped == 1
+
+
+def test_grid_args_and_specs():
+    grid = parse_grid_args(["hinf.rho=0.1,0.3", "hinf.delta=1,2,3"])
+    assert grid == {"hinf.rho": [0.1, 0.3], "hinf.delta": [1, 2, 3]}
+    specs = grid_specs(str(SCENES / "wave_one.yaml"), grid)
+    assert len(specs) == 6 and len({s.key for s in specs}) == 6
+    with pytest.raises(ScenarioError):
+        parse_grid_args(["hinf.rho"])
