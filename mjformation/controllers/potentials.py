@@ -173,6 +173,11 @@ class ChargeSet:
         self._Q = np.empty((k, d + 1))
         self._Q[:, 0] = self.charges
         self._Q[:, 1:] = self.charges[:, None] * self.points
+        # a ball (centre, reach) around the points: agents wholly inside / outside the sensing
+        # range of every point skip the per-point cut-off
+        self.centre = self.points.mean(0) if k else np.zeros(d)
+        self.reach = float(np.sqrt(((self.points - self.centre) ** 2).sum(1).max())) if k \
+            else 0.0
 
     def __len__(self) -> int:
         return len(self.charges)
@@ -191,11 +196,13 @@ class ChargeSet:
         """sum_k q_k (x_i - p_k) / |x_i - p_k|^3 over the charges within delta: (N, d)."""
         if len(self.charges) == 0 or len(x) == 0:
             return np.zeros_like(x, dtype=float)
-        r2 = self.sq_dist(x)
-        far = r2 >= delta * delta
-        if far.all():
+        dc = x - self.centre
+        dc = np.sqrt(np.einsum("nd,nd->n", dc, dc))
+        if dc.min() - self.reach >= delta:
             return np.zeros_like(x, dtype=float)
-        r2[far] = np.inf  # 1 / inf = 0: the cut-off of eq. (24) without a masked divide
+        r2 = self.sq_dist(x)
+        if dc.max() + self.reach >= delta:  # some points beyond delta of some agent
+            r2[r2 >= delta * delta] = np.inf  # 1 / inf = 0: the cut-off of eq. (24)
         r3 = np.sqrt(r2)
         r3 *= r2
         np.reciprocal(r3, out=r3)
@@ -211,7 +218,16 @@ class ChargeSet:
         return (1.0 / np.sqrt(r2)) @ self.charges
 
     def translated(self, offset: np.ndarray) -> "ChargeSet":
-        return ChargeSet(self.points + offset, self.charges)
+        """The same charges moved rigidly by offset (d,) (a moving obstacle)."""
+        new = object.__new__(ChargeSet)
+        new.points, new.charges, new.dim = self.points + offset, self.charges, self.dim
+        new._B = self._B.copy()
+        new._B[: self.dim] = -2.0 * new.points.T
+        new._B[self.dim + 1] = np.einsum("kd,kd->k", new.points, new.points)
+        new._Q = self._Q.copy()
+        new._Q[:, 1:] = self.charges[:, None] * new.points
+        new.centre, new.reach = self.centre + offset, self.reach
+        return new
 
 
 def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
