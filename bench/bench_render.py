@@ -16,14 +16,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from mjformation.render import check_gl  # first: chooses MUJOCO_GL before mujoco loads
+from mjformation.render import check_gl  # first: defaults MUJOCO_GL before mujoco loads
 
-import mujoco  # noqa: E402, I001
-import numpy as np  # noqa: E402
+# isort: split
+import mujoco
+import numpy as np
 
-from mjformation.geometry import from_config  # noqa: E402
-from mjformation.render.video import VideoRecorder  # noqa: E402
-from mjformation.scenario.schema import (  # noqa: E402
+from mjformation.geometry import from_config
+from mjformation.render.video import VideoRecorder
+from mjformation.scenario.schema import (
     AgentsConfig,
     FormationConfig,
     ObstacleConfig,
@@ -32,7 +33,7 @@ from mjformation.scenario.schema import (  # noqa: E402
     Scenario,
     SimConfig,
 )
-from mjformation.scene import build_scene  # noqa: E402
+from mjformation.scene import build_scene
 
 N_AGENTS = 5
 

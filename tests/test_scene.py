@@ -66,7 +66,7 @@ def test_compiles_with_every_obstacle_kind(dim):
     assert "tr_left" in names and "tr_right" in names
     assert scene.obstacle_geom_names == tuple(names)
     for gid, name, j in zip(scene.obstacle_geom_ids, scene.obstacle_geom_names,
-                            scene.obstacle_index):
+                            scene.obstacle_index, strict=True):
         assert mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, gid) == name
         assert obstacles[j].name == name
     assert model.nmocap == scenario.agents.count + 1  # slot markers + the moving sphere

@@ -362,6 +362,10 @@ def _render(raw: Any, file: str) -> S.RenderConfig:
     for k in ("width", "height", "fps", "speed"):
         _positive(getattr(r, k), file, f"render.{k}")
     _positive(r.trail, file, "render.trail", allow_zero=True)
+    for k in ("width", "height"):
+        if getattr(r, k) % 2:
+            raise ScenarioError("must be even (H.264 video needs even frame sizes)", file,
+                                f"render.{k}", getattr(r, k))
     if r.width > 4096 or r.height > 4096:
         raise ScenarioError("video size must be at most 4096 px", file, "render.width",
                             (r.width, r.height))
