@@ -147,7 +147,7 @@ def hinf_metrics(trajectory: Any, stats: Mapping[str, Any] | None = None, *,
         "df1": df1_check(t, ph, df1_tol),
     }
     if stats is not None:
-        for k in ("rho_min", "phi_max", "w_max", "saturated_steps"):
+        for k in ("rho_min", "rho_min_last", "phi_max", "w_max", "saturated_steps"):
             if k in stats:
                 out[k] = _json(stats[k])
     return {"hinf": out}

@@ -87,3 +87,18 @@ def test_contacts_counted_when_lqr_drives_into_obstacle():
     m = run(sc, controller="lqr", plant="mujoco").metrics
     assert m["contacts"]["agent_obstacle"] > 0
     assert m["min_obstacle_clearance"] < 0.05
+
+
+@pytest.mark.render
+def test_run_writes_video_with_expected_frames(tmp_path):
+    import imageio_ffmpeg
+
+    sc = load_scenario(SCENES / "wave_one.yaml", ["sim.steps=20"])
+    res = run(sc, out_dir=tmp_path, video=True)
+    # 20 steps of 0.5 s at speed 4 and 30 fps: a frame every 4/30 s -> floor(10 / (4/30)) + 1
+    expected = int(np.floor(20 * 0.5 / (4.0 / 30.0) + 1e-9)) + 1
+    assert res.metrics["video"]["frames"] == expected
+    frames, _ = imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "video.mp4"))
+    assert frames == expected
+    for name in ("metrics.json", "trajectory.npz", "top_view.png", "metrics.png"):
+        assert (tmp_path / name).stat().st_size > 0

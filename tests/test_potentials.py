@@ -182,7 +182,7 @@ def test_sphere_quadrature_converges_to_point_charge():
     exact = point_field(x, c[None], 0.5, 100.0)
     errs = []
     for n in (50, 200, 800, 3200):
-        w = ObstacleField([sph], 0.5, 100.0, n_points=n, inflate=0.0).field(x)
+        w = ObstacleField([sph], 0.5, 100.0, n_points=n, radius=0.0).field(x)
         errs.append(np.abs(w - exact).max() / np.abs(exact).max())
     assert all(b < a for a, b in zip(errs, errs[1:])), errs
     assert errs[-1] < 1e-3, errs
@@ -218,7 +218,7 @@ def test_rectangle_quadrature_converges_to_exact_line_integral():
                 for k in range(4))
     errs = []
     for n in (40, 160, 640, 2560):
-        w = ObstacleField([box], rho, 100.0, n_points=n, inflate=0.0).field(x)
+        w = ObstacleField([box], rho, 100.0, n_points=n, radius=0.0).field(x)
         errs.append(np.abs(w - exact).max() / np.abs(exact).max())
     assert all(b < a for a, b in zip(errs, errs[1:])), errs
     assert errs[-1] < 1e-3, errs
@@ -229,8 +229,8 @@ def test_box3d_quadrature_converges_to_fine_reference():
     rng = np.random.default_rng(7)
     x = rng.uniform(-1.5, 1.5, (200, 3))
     x = x[box.signed_distance(x) > 0.3][:15]
-    ref = ObstacleField([box], 0.5, 100.0, n_points=60000, inflate=0.0).field(x)
-    errs = [np.abs(ObstacleField([box], 0.5, 100.0, n_points=n, inflate=0.0).field(x) - ref)
+    ref = ObstacleField([box], 0.5, 100.0, n_points=60000, radius=0.0).field(x)
+    errs = [np.abs(ObstacleField([box], 0.5, 100.0, n_points=n, radius=0.0).field(x) - ref)
             .max() / np.abs(ref).max() for n in (100, 400, 1600)]
     assert all(b < a for a, b in zip(errs, errs[1:])), errs
     assert errs[-1] < 5e-3, errs
@@ -254,16 +254,31 @@ def test_models_point_and_auto():
     assert surf.point_names == ["p"]
 
 
-def test_inflate_moves_the_boundary_out():
-    """Inflating a sphere of radius R by r spreads rho on the sphere R + r: outside, the same
-    point-charge field (Gauss) but infinite at distance R + r from the centre."""
-    sph = Sphere("s", [0.0, 0.0, 0.0], 0.5, margin=0.1)
-    f = ObstacleField([sph], 0.5, 100.0, n_points=2000, inflate=0.2)
-    r = np.linalg.norm(f._sets[0].points, axis=1)
-    np.testing.assert_allclose(r, 0.8)  # radius + inflate + margin
-    x = np.array([[1.5, 0.2, -0.3]])
-    np.testing.assert_allclose(f.field(x), point_field(x, np.zeros((1, 3)), 0.5, 100.0),
-                               rtol=1e-3)
+def test_agent_radius_keeps_the_body_off_the_boundary():
+    """With an agent radius r the kernel distance is |x - beta| - r: infinite where the ball
+    touches the boundary (corners too), still -grad of its potential, and eq. (26) for r = 0."""
+    box = _box2d()
+    f = ObstacleField([box], 0.5, 3.0, n_points=4000, radius=0.15)
+    g = ObstacleField([box], 0.5, 3.0, n_points=4000, radius=0.0)
+    assert f.surfaces[0].radius == pytest.approx(0.15)
+    rng = np.random.default_rng(9)
+    x = box.center + rng.uniform(-2.0, 2.0, (400, 2))
+    x = x[box.signed_distance(x) > 0.3][:20]
+    np.testing.assert_allclose(f.field(x), -_fd_grad(f.potential, x), rtol=1e-5, atol=1e-7)
+    assert np.all(f.potential(x) > g.potential(x))
+    # along the diagonal out of a corner, the potential blows up at the grown boundary
+    R, h = box.rotation, box.half_sizes
+    corner = box.center + R @ h
+    out = R @ (h / np.linalg.norm(h))
+    p_near = lambda gap: (corner + (0.15 + gap) * out)[None]  # noqa: E731
+    gaps = [0.3, 0.1, 0.01, 1e-3]
+    pot = [f.potential(p_near(gp))[0] for gp in gaps]
+    mag = [np.linalg.norm(f.field(p_near(gp))) for gp in gaps]
+    assert all(b > a for a, b in zip(pot, pot[1:]))  # grows like log(1 / gap) at a corner
+    assert mag[-1] > 100 * mag[0]  # and the field like 1 / gap
+    # the margin is added
+    m = ObstacleField([Box("m", [0.0, 0.0], [0.5, 0.5], margin=0.1)], 0.5, 3.0, radius=0.15)
+    assert m.surfaces[0].radius == pytest.approx(0.25)
 
 
 def test_moving_obstacles_translate_their_points():

@@ -82,7 +82,8 @@ class HinfParams:
     drift_frequency (d,) [rad/s], drift_phase (d,) [rad] (empty: the paper's);
     rho [units^3/s]: obstacle charge; delta [units]: sensing range; C: weight of w [-];
     obstacle_model: ``auto`` | ``point`` | ``surface``; boundary_points: quadrature points per
-    bulky obstacle; inflate: grow obstacle boundaries by the agent radius plus their margin;
+    bulky obstacle; inflate: feel bulky obstacles from the agent's surface grown by their margin
+    (kernel distance |x - beta| - (radius + margin)), so bodies, not centres, keep off them;
     dismissed: ``follow`` | ``stop``; check_sampling: refuse a control period for which the
     sampled loop is unstable; index_initial_weight alpha [s], index_disturbance_weight beta
     [s^2]: the denominator weights of the H-infinity index (13) (see mjformation.hinf_index).
@@ -204,8 +205,8 @@ class HinfController(Controller):
         self.graph.reset()
         self.sparse = self.graph.needs_positions
         self.field = ObstacleField(setup.obstacles, p.rho, p.delta, p.obstacle_model,
-                                   p.boundary_points, inflate=m.radius if p.inflate else 0.0,
-                                   inflate_margin=p.inflate) if len(setup.obstacles) else None
+                                   p.boundary_points, radius=m.radius if p.inflate else 0.0,
+                                   add_margin=p.inflate) if len(setup.obstacles) else None
         self.F, self.amp, self.freq, self.phase = paper_drift(
             self.dim, p.drift_matrix, p.drift_amplitude, p.drift_frequency, p.drift_phase)
         if p.drift == "paper" and (self.F.shape != (self.dim, self.dim)
@@ -407,7 +408,9 @@ class HinfController(Controller):
         """Run statistics so far.
 
         rho_min: min over the run of phi over the interacting pairs (the paper's lower bound
-        rho of eq. (8), not the obstacle rho); rho_min_series (T,); phi_max = phi's largest
+        rho of eq. (8), not the obstacle rho); rho_min_last: the same at the last step (once
+        the shape is held; phi -> 0 for large errors, so rho_min is ~0 from far starts);
+        rho_min_series (T,); phi_max = phi's largest
         value (at e = 0 for the paper's weights); w_sq (T,): sum_i |w_i|^2 per step
         [units^2/s^2]; w_max: max_t sqrt(w_sq); saturated_steps: steps with a clipped command.
         """
@@ -417,6 +420,7 @@ class HinfController(Controller):
         grid = np.linspace(0.0, 6.0 * max(self.phi_p.L_a, self.phi_p.L_r), 2001) ** 2
         return {
             "rho_min": float(finite.min()) if len(finite) else None,
+            "rho_min_last": float(r[-1]) if T and np.isfinite(r[-1]) else None,
             "rho_min_series": r.copy(),
             "phi_max": float(phi(grid, self.phi_p).max()),
             "w_sq": self._w_sq[:T].copy(),

@@ -1,15 +1,15 @@
 """Sparse linear MPC with tangent-plane obstacle half-spaces (the project's default MPC).
 
 One QP per control step over the predicted states X_0..X_h (N 2d each) and inputs
-U_0..U_{h-1} (N d each), plus one slack per soft row:
+U_0..U_{h-1} (N d each), plus one slack sigma_ij >= 0 per agent i and step j:
 
     minimise  sum_{j=1..h} w_p |p_j - r_j|^2 + w_v |v_j - rv_j|^2  (j = h: see terminal_cost)
               + sum_{j=0..h-1} w_u |u_j - a_j|^2                    (a_j = 0 without feedforward)
-              + rho_o sum sigma_o + rho_p sum sigma_p + sum sigma^2
+              + rho sum sigma + sum sigma^2
     s.t.      X_0 = x(k);  X_{j+1} = A X_j + B U_j                  (dynamics, equality)
               |U_j| <= u_max;  |v_j| <= vbar_j = max(v_max, |v(k)| - j b1 u_max)  (j >= 1)
-              n_{ijs}' p_{ij} + sigma >= b_{ijs}                     (obstacle slot s, soft)
-              n_{ijm}' (p_{Ij} - p_{Jj}) + sigma >= 2 r + m_a        (pair m, soft)
+              n_{ijs}' p_{ij} + sigma_ij >= b_{ijs}                  (obstacle slot s, soft)
+              n_{jm}' (p_{Ij} - p_{Jj}) + sigma_Ij + sigma_Jj >= 2 r + m_a   (pair m, soft)
               sigma >= 0
 
 The QP is solved in error coordinates E_j = X_j - R_j, W_j = U_j - a_j (R_j = [r_j; rv_j]):
@@ -32,9 +32,13 @@ normal n = unit(p_bar_I - p_bar_J) (Cauchy-Schwarz makes the row conservative). 
 phase (bounding radius, ``obstacle_range``) and fixed slots keep the pattern fixed
 (:mod:`qp_barriers`).
 
-**Soft rows (exact L1 penalty).** Every obstacle/pair row has its own slack with linear
-weight rho, so the QP is always feasible and, whenever the hard problem is feasible and rho
-exceeds its multipliers, the slacks are zero and the answer is the hard one (exact penalty).
+**Soft rows (exact L1 penalty).** The slack sigma_ij relaxes all of agent i's rows at step j
+(its obstacle slots and its pairs) with linear weight rho, so the QP is always feasible and,
+whenever the hard problem is feasible and rho exceeds the sum of the multipliers of the rows
+sharing a slack, the slacks are zero and the answer is the hard one (exact penalty). One
+slack per (agent, step) instead of one per row keeps the QP small (h N instead of
+h (N K + M) extra variables and rows) and rho moderate: OSQP scales the cost by the largest
+|q|, so a huge rho flattens the quadratic part and costs hundreds of ADMM iterations.
 
 What MPC guarantees, honestly: at a step whose slacks are all <= ``slack_tolerance`` (status
 ``solved``), the planned next position meets every half-space, so on the exact linear plant
@@ -97,10 +101,11 @@ class MpcParams:
     obstacle_range [units]: broad-phase range from the linearisation point;
     agent_barriers: add pair rows; agent_margin [units]: m_a; pair_range [units]: pairs
     whose linearised distance minus 2 r + m_a is within this get rows;
-    obstacle_slack_weight, pair_slack_weight: rho_o, rho_p (L1); slack_tolerance [units]:
+    slack_weight: rho, the L1 weight of the per-(agent, step) slack; slack_tolerance [units]:
     slacks above it make the step ``relaxed``; relinearize: extra linearise-and-solve passes
     per step; backoff [units]: added to every inflation; all_pairs_max_agents: see clf_cbf;
-    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap.
+    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap; rho, adaptive_rho: OSQP's
+    initial ADMM step and its adaptation.
     """
 
     horizon: int = 10
@@ -115,21 +120,22 @@ class MpcParams:
     agent_barriers: bool = True
     agent_margin: float = 0.1
     pair_range: float = 5.0
-    obstacle_slack_weight: float = 1e4
-    pair_slack_weight: float = 1e3
+    slack_weight: float = 300.0
     slack_tolerance: float = 1e-4
     relinearize: int = 0
     backoff: float = 1e-3
     all_pairs_max_agents: int = 20
     eps: float = 1e-5
     max_iter: int = 4000
+    rho: float = 0.1
+    adaptive_rho: bool = True
 
 
 class MpcLayout:
     """Variable and row layout of the sparse MPC QP (fixed for a run).
 
     Variables: X_0..X_h (state j, agent i, component c at j N n + i n + c, n = 2 d: p then v)
-    | U_0..U_{h-1} | sigma_obs (h N K) | sigma_pair (h M).
+    | U_0..U_{h-1} | sigma (h N), sigma_{j, i} at (j N + i).
     Rows: X_0 = x | dynamics (h N n) | input box (h N d) | velocity box (h N d) |
     obstacle (h N K) | pair (h M) | sigma >= 0.
     """
@@ -137,8 +143,11 @@ class MpcLayout:
     def __init__(self, model: AgentModel, params: MpcParams, table: ObstacleTable,
                  pairs: PairPattern, position_weight: float | None = None,
                  velocity_weight: float | None = None, input_weight: float | None = None,
-                 state_weight_at_zero: bool = False):
+                 state_weight_at_zero: bool = False, soft: bool = True,
+                 velocity_bounds: bool = True):
         self.model, self.params, self.table, self.pairs = model, params, table, pairs
+        self.soft = soft
+        self.velocity_bounds = velocity_bounds
         N, d, h = model.n_agents, model.dim, params.horizon
         self.N, self.d, self.h = N, d, h
         n = 2 * d
@@ -147,9 +156,10 @@ class MpcLayout:
         self.M = pairs.count if params.agent_barriers else 0
         self.nx = (h + 1) * N * n
         self.nu = h * N * d
-        self.n_so = h * N * self.K
-        self.n_sp = h * self.M
-        self.nz = self.nx + self.nu + self.n_so + self.n_sp
+        self.n_ro = h * N * self.K  # obstacle rows (j, i, slot)
+        self.n_rp = h * self.M  # pair rows (j, m)
+        self.n_s = h * N if (soft and (self.K or self.M)) else 0  # slacks (j, i)
+        self.nz = self.nx + self.nu + self.n_s
         (self.a00, self.a01), (self.a10, self.a11) = model.A_axis
         self.b0, self.b1 = model.B_axis[:, 0]
         self.wp = params.position_weight if position_weight is None else position_weight
@@ -173,6 +183,7 @@ class MpcLayout:
 
     def _pattern(self) -> None:
         N, d, h, n, K, M = self.N, self.d, self.h, self.n, self.K, self.M
+        soft = self.soft
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
         vals: list[np.ndarray] = []
@@ -215,21 +226,21 @@ class MpcLayout:
         self.m_hard = r
         self.nnz_const = int(sum(len(v) for v in vals))
         self.const_vals = np.concatenate(vals)
-        # obstacle rows (j, i, s): d entries on p_{j+1, i} and the slack
+        # obstacle rows (j, i, s): d entries on p_{j+1, i} and the slack sigma_{j, i}
         self.row_o = r
-        so0 = self.nx + self.nu
+        s0 = self.nx + self.nu
         if K:
             Jo, Io, So = np.meshgrid(np.arange(h), np.arange(N), np.arange(K), indexing="ij")
             Jo, Io, So = Jo.ravel(), Io.ravel(), So.ravel()
             ro = r + (Jo * N + Io) * K + So
             rows.append(np.repeat(ro, d))
             cols.append((self.xi(Jo + 1, Io, 0)[:, None] + np.arange(d)).ravel())
-            rows.append(ro)
-            cols.append(so0 + np.arange(self.n_so))
-        r += self.n_so
-        # pair rows (j, m): +n on p_I, -n on p_J, and the slack
+            if soft:
+                rows.append(ro)
+                cols.append(s0 + Jo * N + Io)
+        r += self.n_ro
+        # pair rows (j, m): +n on p_I, -n on p_J, and the slacks sigma_{j, I}, sigma_{j, J}
         self.row_p = r
-        sp0 = so0 + self.n_so
         if M:
             Jp, Mp = np.meshgrid(np.arange(h), np.arange(M), indexing="ij")
             Jp, Mp = Jp.ravel(), Mp.ravel()
@@ -238,33 +249,37 @@ class MpcLayout:
             cj = self.xi(Jp + 1, self.pairs.J[Mp], 0)[:, None] + np.arange(d)
             rows.append(np.repeat(rpp, 2 * d))
             cols.append(np.concatenate([ci, cj], axis=1).ravel())
-            rows.append(rpp)
-            cols.append(sp0 + np.arange(self.n_sp))
-        r += self.n_sp
+            if soft:
+                rows.append(np.concatenate([rpp, rpp]))
+                cols.append(np.concatenate([s0 + Jp * N + self.pairs.I[Mp],
+                                            s0 + Jp * N + self.pairs.J[Mp]]))
+        r += self.n_rp
         # sigma >= 0
         self.row_s = r
-        ns = self.n_so + self.n_sp
-        rows.append(r + np.arange(ns))
-        cols.append(so0 + np.arange(ns))
-        r += ns
+        rows.append(r + np.arange(self.n_s))
+        cols.append(s0 + np.arange(self.n_s))
+        r += self.n_s
         self.m = r
         self.A, self.perm = csc_with_map(np.concatenate(rows), np.concatenate(cols),
                                          (self.m, self.nz))
         nnz = self.A.nnz
         # COO value vector: constants | obstacle n's | obstacle slack 1 | pair coefs | pair
-        # slack 1 | sigma >= 0 ones
+        # slack 1 (two per row) | sigma >= 0 ones
         self.coo = np.zeros(nnz)
         self.coo[: self.nnz_const] = self.const_vals
         c = self.nnz_const
         self.coo_o = c
-        c += self.n_so * d
-        self.coo[c: c + self.n_so] = 1.0
-        c += self.n_so
+        c += self.n_ro * d
+        if soft:
+            self.coo[c: c + self.n_ro] = 1.0
+            c += self.n_ro
         self.coo_p = c
-        c += self.n_sp * 2 * d
-        self.coo[c: c + self.n_sp] = 1.0
-        c += self.n_sp
+        c += self.n_rp * 2 * d
+        if soft:
+            self.coo[c: c + 2 * self.n_rp] = 1.0
+            c += 2 * self.n_rp
         self.coo[c:] = 1.0
+        assert c + self.n_s == nnz
         # bounds buffers
         self.l = np.zeros(self.m)
         self.u = np.zeros(self.m)
@@ -302,9 +317,7 @@ class MpcLayout:
                                     shape=(self.nz, self.nz))
         self.P = sp.triu(Pm, format="csc")
         self.q = np.zeros(self.nz)
-        self.q[self.nx + self.nu: self.nx + self.nu + self.n_so] = \
-            self.params.obstacle_slack_weight
-        self.q[self.nx + self.nu + self.n_so:] = self.params.pair_slack_weight
+        self.q[self.nx + self.nu:] = self.params.slack_weight
 
     # ------------------------------------------------------------------ values
     def set_reference(self, r_p: np.ndarray, r_v: np.ndarray, a: np.ndarray | None
@@ -341,7 +354,7 @@ class MpcLayout:
         e0 = (x - self.R[0]).ravel()
         self.l[: self.N * self.n] = e0
         self.u[: self.N * self.n] = e0
-        vmax = self.model.max_velocity
+        vmax = self.model.max_velocity if self.velocity_bounds else INF
         steps = np.arange(1, self.h + 1)[:, None, None]
         vb = np.maximum(vmax, np.abs(v)[None] - steps * self.b1 * self.model.max_input)
         rv = self.R[1:, :, self.d:]
@@ -365,9 +378,8 @@ class MpcLayout:
                 shift = self.table.velocities[np.maximum(slots, 0)] * (jj * dt)
             n, b = slot_halfspaces(pts, slots, self.table, shift)
             active = slots >= 0
-            nr = np.einsum("mkd,md->mk", n, r_p.reshape(h * N, d))
-            self.coo[self.coo_o: self.coo_o + self.n_so * d] = n.ravel()
-            self.l[self.row_o: self.row_o + self.n_so] = np.where(active, b - nr, -INF).ravel()
+            self.set_obstacle_rows(n.reshape(h, N, K, d), b.reshape(h, N, K),
+                                   active.reshape(h, N, K))
             out.update(obstacle_normal=n.reshape(h, N, K, d), obstacle_offset=b.reshape(h, N, K),
                        obstacle_active=active.reshape(h, N, K),
                        obstacle_slot=slots.reshape(h, N, K))
@@ -378,12 +390,20 @@ class MpcLayout:
             active = dist - self.c_pair <= self.params.pair_range
             nr = np.einsum("md,md->m", n, (r_p[:, I] - r_p[:, J]).reshape(h * M, d))
             coef = np.concatenate([n, -n], axis=1)
-            self.coo[self.coo_p: self.coo_p + self.n_sp * 2 * d] = coef.ravel()
-            self.l[self.row_p: self.row_p + self.n_sp] = np.where(active, self.c_pair - nr,
+            self.coo[self.coo_p: self.coo_p + self.n_rp * 2 * d] = coef.ravel()
+            self.l[self.row_p: self.row_p + self.n_rp] = np.where(active, self.c_pair - nr,
                                                                   -INF)
             out.update(pair_normal=n.reshape(h, M, d), pair_active=active.reshape(h, M),
                        pair_offset=np.full((h, M), self.c_pair))
         return out
+
+    def set_obstacle_rows(self, n: np.ndarray, b: np.ndarray, active: np.ndarray) -> None:
+        """Obstacle rows n' p_{j+1, i} >= b for slots (h, N, K): n (h, N, K, d), b, active
+        (h, N, K); written shifted by the reference (n' E >= b - n' r)."""
+        d = self.d
+        nr = np.einsum("jnkd,jnd->jnk", n, self.R[1:, :, :d])
+        self.coo[self.coo_o: self.coo_o + self.n_ro * d] = n.ravel()
+        self.l[self.row_o: self.row_o + self.n_ro] = np.where(active, b - nr, -INF).ravel()
 
     def Ax(self) -> np.ndarray:
         return self.coo[self.perm]
@@ -396,7 +416,7 @@ class MpcLayout:
 
     # ------------------------------------------------------------------ solution
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(X (h+1, N, 2d), U (h, N, d), slacks (n_so + n_sp,)) in absolute coordinates."""
+        """(X (h+1, N, 2d), U (h, N, d), slacks (h N,)) in absolute coordinates."""
         X = z[: self.nx].reshape(self.h + 1, self.N, self.n) + self.R
         U = z[self.nx: self.nx + self.nu].reshape(self.h, self.N, self.d) + self.a
         return X, U, z[self.nx + self.nu:]
@@ -446,12 +466,12 @@ class MpcController(Controller):
 
     def validate_params(self) -> None:
         p = self.params
-        if not isinstance(p.horizon, int) or p.horizon < 1:
+        if isinstance(p.horizon, bool) or not isinstance(p.horizon, int) or p.horizon < 1:
             raise ParamError("horizon", f"must be an integer >= 1, got {p.horizon!r}")
         if p.terminal_cost not in TERMINAL_COSTS:
             raise ParamError("terminal_cost", f"must be one of {TERMINAL_COSTS}")
         check_positive(p, "position_weight", "input_weight", "obstacle_range", "pair_range",
-                       "obstacle_slack_weight", "pair_slack_weight", "eps")
+                       "slack_weight", "eps", "rho")
         check_positive(p, "velocity_weight", "agent_margin", "backoff", "slack_tolerance",
                        allow_zero=True)
         if p.max_obstacles_per_agent < 0:
@@ -461,29 +481,40 @@ class MpcController(Controller):
         if p.max_iter < 1:
             raise ParamError("max_iter", "must be >= 1")
 
+    # ------------------------------------------------------------------ set-up
+    def _layouts(self, pairs: PairPattern) -> None:
+        self.hard = MpcLayout(self.model, self.params, self.table, pairs, soft=False)
+        self.soft = MpcLayout(self.model, self.params, self.table, pairs, soft=True)
+        self.qp_hard: OsqpQp | None = None
+        self.qp_soft: OsqpQp | None = None
+        self.layout = self.hard
+        self._z: np.ndarray | None = None  # last trusted hard solution (for the warm start)
+
     def reset(self, setup: ControlSetup) -> None:
         model = setup.model
         if model.dynamics not in self.dynamics:
             raise ParamError("dynamics", f"mpc drives double integrators, not {model.dynamics}")
         self.model = model
         self.dt = model.dt
-        self.refs = ReferencePreview(setup.preview)
+        self.refs = ReferencePreview(setup.preview, self._velocity_scale(setup))
         self.table = ObstacleTable.build(setup.obstacles if self.params.obstacles else (),
                                          model.dim, model.radius, self.params.backoff)
         self._obstacles_ref: Any = setup.obstacles
-        self.settings = osqp_settings(eps_abs=self.params.eps, eps_rel=self.params.eps,
-                                      max_iter=self.params.max_iter)
-        self.layout: MpcLayout | None = None
-        self.qp: OsqpQp | None = None
+        p = self.params
+        self.settings = osqp_settings(eps_abs=p.eps, eps_rel=p.eps, max_iter=p.max_iter,
+                                      rho=p.rho, adaptive_rho=p.adaptive_rho)
         self.plan: tuple[np.ndarray, np.ndarray] | None = None  # (X, U) of the last solve
         self.plan_step = -10
         self.last_rows: dict[str, np.ndarray] = {}
         self.last_p_bar: np.ndarray | None = None
         self.rebuilds = 0
-        p = self.params
+        self.layout: MpcLayout | None = None
         self._pairs_full = not (p.agent_barriers and model.n_agents > p.all_pairs_max_agents)
         if self._pairs_full:
-            self.layout = MpcLayout(model, p, self.table, PairPattern(model.n_agents))
+            self._layouts(PairPattern(model.n_agents))
+
+    def _velocity_scale(self, setup: ControlSetup) -> float:
+        return 1.0
 
     def _ensure_layout(self, p: np.ndarray) -> None:
         if self._pairs_full:
@@ -494,10 +525,8 @@ class MpcController(Controller):
         if self.layout is None or not self.layout.pairs.covers(p, prm.pair_range + reach, c):
             if self.layout is not None:
                 self.rebuilds += 1
-            self.layout = MpcLayout(self.model, prm, self.table,
-                                    PairPattern(self.model.n_agents, p,
-                                                2.0 * (prm.pair_range + reach), c))
-            self.qp = None
+            self._layouts(PairPattern(self.model.n_agents, p, 2.0 * (prm.pair_range + reach),
+                                      c))
 
     def linearisation_points(self, k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         """(h, N, d) points for steps k+1..k+h: the previous plan shifted, else p + j dt v."""
@@ -512,12 +541,38 @@ class MpcController(Controller):
         steps = np.arange(1, h + 1)[:, None, None]
         return p[None] + steps * self.dt * v[None]
 
-    def _q(self, obs: Observation) -> np.ndarray:
-        lay = self.layout
-        assert lay is not None
-        r_p, r_v, a = self.refs.window(obs.step, self.params.horizon, obs.reference)
-        return lay.set_reference(r_p, r_v, a)
+    def _shifted_start(self, k: int) -> np.ndarray | None:
+        """The last hard solution shifted one step (error coordinates: E_j <- E_{j+1})."""
+        if self._z is None or self.plan_step != k - 1:
+            return None
+        lay = self.hard
+        E = self._z[: lay.nx].reshape(lay.h + 1, -1)
+        W = self._z[lay.nx: lay.nx + lay.nu].reshape(lay.h, -1)
+        return np.concatenate([E[1:], E[-1:], W[1:], W[-1:]], axis=None)
 
+    def _prepare(self, lay: MpcLayout, obs: Observation, p: np.ndarray, v: np.ndarray,
+                 p_bar: np.ndarray) -> np.ndarray:
+        r_p, r_v, a = self.refs.window(obs.step, self.params.horizon, obs.reference)
+        q = lay.set_reference(r_p, r_v, a)
+        lay.state_bounds(p, v)
+        rows = lay.safety_rows(p_bar, self.dt)
+        if lay is self.hard:
+            self.last_rows = rows
+            self.last_p_bar = p_bar
+        return q
+
+    @staticmethod
+    def _solve(qp: OsqpQp | None, lay: MpcLayout, q: np.ndarray, settings: dict,
+               x0: np.ndarray | None = None) -> tuple[OsqpQp, Any]:
+        if qp is None:
+            A = lay.A.copy()
+            A.data = lay.Ax()
+            qp = OsqpQp(lay.P, q, A, lay.l, lay.u, settings)
+        else:
+            qp.update(q=q, l=lay.l, u=lay.u, Ax=lay.Ax())
+        return qp, qp.solve(x0)
+
+    # ------------------------------------------------------------------ step
     def __call__(self, obs: Observation) -> Command:
         p = np.asarray(obs.positions, float)
         v = np.asarray(obs.velocities, float)
@@ -525,41 +580,43 @@ class MpcController(Controller):
             self.table.refresh(obs.obstacles)
             self._obstacles_ref = obs.obstacles
         self._ensure_layout(p)
-        lay = self.layout
-        assert lay is not None
-        q = self._q(obs)
-        lay.state_bounds(p, v)
         p_bar = self.linearisation_points(obs.step, p, v)
         iters, solve_time, statuses = 0, 0.0, []
+        x0 = self._shifted_start(obs.step)
         sol = None
-        for _ in range(1 + self.params.relinearize):
-            self.last_rows = lay.safety_rows(p_bar, self.dt)
-            self.last_p_bar = p_bar
+        for _ in range(1 + self.params.relinearize):  # hard QP (the rho = inf exact penalty)
+            q = self._prepare(self.hard, obs, p, v, p_bar)
             t0 = time.perf_counter()
-            if self.qp is None:
-                A = lay.A.copy()
-                A.data = lay.Ax()
-                self.qp = OsqpQp(lay.P, q, A, lay.l, lay.u, self.settings)
-            else:
-                self.qp.update(q=q, l=lay.l, u=lay.u, Ax=lay.Ax())
-            sol = self.qp.solve()
+            self.qp_hard, sol = self._solve(self.qp_hard, self.hard, q, self.settings, x0)
             solve_time += time.perf_counter() - t0
             iters += sol.iterations
             statuses.append(sol.status)
             if not sol.trusted:
                 break
-            X, _, _ = lay.split(sol.x)
+            x0 = None
+            X, _, _ = self.hard.split(sol.x)
             p_bar = X[1:, :, : self.model.dim].copy()
         assert sol is not None
         if sol.trusted:
-            return self._command(obs, sol.x, iters, solve_time, statuses)
+            self._z = sol.x
+            return self._command(obs, self.hard, sol.x, iters, solve_time, statuses)
+        if self.soft.n_s:  # the L1 exact-penalty QP: always feasible
+            p_bar = self.last_p_bar if self.last_p_bar is not None else p_bar
+            q = self._prepare(self.soft, obs, p, v, p_bar)
+            t0 = time.perf_counter()
+            self.qp_soft, sol = self._solve(self.qp_soft, self.soft, q, self.settings)
+            solve_time += time.perf_counter() - t0
+            iters += sol.iterations
+            statuses.append(sol.status)
+            if sol.trusted:
+                self._z = None
+                return self._command(obs, self.soft, sol.x, iters, solve_time, statuses)
         return self._fallback(obs, p, v, iters, solve_time, statuses)
 
-    def _command(self, obs: Observation, z: np.ndarray, iters: int, solve_time: float,
-                 statuses: list[str]) -> Command:
-        lay = self.layout
-        assert lay is not None
+    def _command(self, obs: Observation, lay: MpcLayout, z: np.ndarray, iters: int,
+                 solve_time: float, statuses: list[str]) -> Command:
         X, U, slacks = lay.split(z)
+        self.layout = lay
         self.plan = (X.copy(), U.copy())
         self.plan_step = obs.step
         slack = float(np.max(slacks, initial=0.0))
@@ -567,22 +624,22 @@ class MpcController(Controller):
         umax = self.model.max_input
         u = np.clip(U[0], -umax, umax)
         relaxed = slack > self.params.slack_tolerance
+        msg = "hard QP" if lay is self.hard else f"L1 QP after {statuses[0]}; slack {slack:.3g}"
         return Command(u=u, kind=ACCELERATION, info=SolveInfo(
             status=RELAXED if relaxed else SOLVED, solver_status=statuses[-1],
             iterations=iters, solve_time=solve_time, slack=slack if relaxed else 0.0,
-            violation=violation, message=f"max slack {slack:.3g}"))
+            violation=violation, message=msg))
 
     def _fallback(self, obs: Observation, p: np.ndarray, v: np.ndarray, iters: int,
                   solve_time: float, statuses: list[str]) -> Command:
         umax = self.model.max_input
+        self._z = None
         if self.plan is not None and self.plan_step == obs.step - 1 and self.params.horizon > 1:
             X, U = self.plan
             u = np.clip(U[1], -umax, umax)
             how = "shifted previous plan"
-            # keep the shifted plan as the linearisation source for the next step
-            Xs = np.concatenate([X[1:], X[-1:]], axis=0)
-            Us = np.concatenate([U[1:], U[-1:]], axis=0)
-            self.plan = (Xs, Us)
+            # the shifted plan stays the linearisation source for the next step
+            self.plan = (np.concatenate([X[1:], X[-1:]]), np.concatenate([U[1:], U[-1:]]))
             self.plan_step = obs.step
         else:
             u = braking_input(self.model, p, v)
@@ -590,8 +647,7 @@ class MpcController(Controller):
             self.plan = None
         return Command(u=u, kind=ACCELERATION, info=SolveInfo(
             status=FALLBACK, solver_status=statuses[-1] if statuses else "", iterations=iters,
-            solve_time=solve_time, fallback=True,
-            violation=float(np.max(np.abs(u)) - umax) if np.max(np.abs(u)) > umax else 0.0,
+            solve_time=solve_time, fallback=True, violation=0.0,
             message=f"{how} fallback after: {', '.join(statuses)}"))
 
 

@@ -33,6 +33,12 @@ The kernel is the 3-D Newtonian one in every dimension; at a flat boundary the f
 charged sheet (line) grows like 1 / h (2 lambda / h in 2-D) as the distance h -> 0, so the
 potential is infinite at the boundary (attribute (i) of section IV) as long as h is larger
 than the quadrature spacing.
+
+Agent size (an addition; the paper's agents are points): for bulky obstacles the distance in
+the kernel can be measured from the surface of the agent's ball, s = |x - beta| - r (r = agent
+radius + obstacle margin): P = sum_k q_k / s_k. This keeps the body off the boundary including
+at corners, where pushing the quadrature points out along the normals would leave gaps (the
+grown obstacle's rounded corners); with r = 0 it is eqs. (23)-(26) exactly.
 """
 
 from __future__ import annotations
@@ -154,36 +160,49 @@ def _sq_dist(x: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 class ChargeSet:
-    """Charges q (K,) at points p (K, d), laid out for two matmuls per evaluation.
+    """Charges q (K,) at points p (K, d), felt from a distance ``radius`` (K,) closer.
 
-    |x - p|^2 = [x, |x|^2, 1] . [-2 p, 1, |p|^2] gives all (N, K) squared distances in one
-    product, and [sum_k c_ik, sum_k c_ik p_k] = c [q, q p] the two sums of the field in another,
-    so the (N, K) work is a handful of elementwise passes (no (N, K, d) array).
+    The kernel is that of eqs. (25)-(26) with the distance s_k = |x - p_k| - radius_k, i.e.
+    measured from the surface of an agent of that radius (radius 0: the paper's point agent):
+
+        P(x) = sum_k q_k / s_k,   w(x) = -grad P = sum_k q_k (x - p_k) / (|x - p_k| s_k^2),
+
+    over the charges with s_k < delta. For a bulky obstacle this is infinite wherever the agent's
+    ball touches a boundary point, so the agent's body (not only its centre) is kept off the
+    boundary, corners included (the union of balls around the boundary is the obstacle grown by
+    the radius). |x - p|^2 = [x, |x|^2, 1] . [-2 p, 1, |p|^2] gives all (N, K) squared distances
+    in one product, and [sum_k c_ik, sum_k c_ik p_k] = c [1, p] the two sums of the field in
+    another, so the (N, K) work is a few elementwise passes (no (N, K, d) array).
     """
 
-    def __init__(self, points: np.ndarray, charges: np.ndarray):
+    def __init__(self, points: np.ndarray, charges: np.ndarray,
+                 radius: float | np.ndarray = 0.0):
         self.points = np.asarray(points, float)
         self.charges = np.asarray(charges, float)
         k, d = self.points.shape
         self.dim = d
+        self.radius = np.broadcast_to(np.asarray(radius, float), (k,)).copy()
+        self._shifted = bool(np.any(self.radius))
         self._B = np.empty((d + 2, k))
         self._B[:d] = -2.0 * self.points.T
         self._B[d] = 1.0
         self._B[d + 1] = np.einsum("kd,kd->k", self.points, self.points)
         self._Q = np.empty((k, d + 1))
-        self._Q[:, 0] = self.charges
-        self._Q[:, 1:] = self.charges[:, None] * self.points
+        self._Q[:, 0] = 1.0
+        self._Q[:, 1:] = self.points
         # a ball (centre, reach) around the points: agents wholly inside / outside the sensing
         # range of every point skip the per-point cut-off
         self.centre = self.points.mean(0) if k else np.zeros(d)
         self.reach = float(np.sqrt(((self.points - self.centre) ** 2).sum(1).max())) if k \
             else 0.0
+        self._rmin = float(self.radius.min()) if k else 0.0
+        self._rmax = float(self.radius.max()) if k else 0.0
 
     def __len__(self) -> int:
         return len(self.charges)
 
     def sq_dist(self, x: np.ndarray) -> np.ndarray:
-        """(N, K) squared distances, floored at a tiny value."""
+        """(N, K) squared distances |x_i - p_k|^2, floored at a tiny value."""
         n, d = x.shape
         X = np.empty((n, d + 2))
         X[:, :d] = x
@@ -192,41 +211,58 @@ class ChargeSet:
         r2 = X @ self._B
         return np.maximum(r2, _TINY, out=r2)
 
-    def field(self, x: np.ndarray, delta: float) -> np.ndarray:
-        """sum_k q_k (x_i - p_k) / |x_i - p_k|^3 over the charges within delta: (N, d)."""
-        if len(self.charges) == 0 or len(x) == 0:
-            return np.zeros_like(x, dtype=float)
+    def _surface_distance(self, x: np.ndarray, delta: float
+                          ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(|x - p| (N, K), s = |x - p| - radius with s = inf beyond delta) or None if no
+        charge is within delta of any agent."""
         dc = x - self.centre
         dc = np.sqrt(np.einsum("nd,nd->n", dc, dc))
-        if dc.min() - self.reach >= delta:
+        if dc.min() - self.reach - self._rmax >= delta:
+            return None
+        dist = np.sqrt(self.sq_dist(x))
+        s = dist - self.radius if self._shifted else dist.copy()
+        if self._shifted:
+            np.maximum(s, _TINY, out=s)  # an agent already overlapping: still push it out
+        if dc.max() + self.reach - self._rmin >= delta:  # some charges beyond delta
+            s[s >= delta] = np.inf  # 1 / inf = 0: the cut-off of eq. (24)
+        return dist, s
+
+    def field(self, x: np.ndarray, delta: float) -> np.ndarray:
+        """w (N, d) = sum_k q_k (x_i - p_k) / (|x_i - p_k| s_ik^2) over s_ik < delta."""
+        x = np.asarray(x, float)
+        if len(self.charges) == 0 or len(x) == 0:
             return np.zeros_like(x, dtype=float)
-        r2 = self.sq_dist(x)
-        if dc.max() + self.reach >= delta:  # some points beyond delta of some agent
-            r2[r2 >= delta * delta] = np.inf  # 1 / inf = 0: the cut-off of eq. (24)
-        r3 = np.sqrt(r2)
-        r3 *= r2
-        np.reciprocal(r3, out=r3)
-        S = r3 @ self._Q  # (N, 1 + d): sum_k q_k / r^3 and sum_k q_k p_k / r^3
+        got = self._surface_distance(x, delta)
+        if got is None:
+            return np.zeros_like(x, dtype=float)
+        dist, s = got
+        s *= s
+        s *= dist
+        np.divide(self.charges, s, out=s)  # c_ik = q_k / (|x - p| s^2)
+        S = s @ self._Q  # (N, 1 + d): sum_k c_ik and sum_k c_ik p_k
         return x * S[:, :1] - S[:, 1:]
 
     def potential(self, x: np.ndarray, delta: float) -> np.ndarray:
-        """sum_k q_k / |x_i - p_k| over the charges within delta: (N,)."""
+        """P (N,) = sum_k q_k / s_ik over s_ik < delta."""
+        x = np.asarray(x, float)
         if len(self.charges) == 0 or len(x) == 0:
             return np.zeros(len(x))
-        r2 = self.sq_dist(x)
-        r2[r2 >= delta * delta] = np.inf
-        return (1.0 / np.sqrt(r2)) @ self.charges
+        got = self._surface_distance(x, delta)
+        if got is None:
+            return np.zeros(len(x))
+        return (1.0 / got[1]) @ self.charges
 
     def translated(self, offset: np.ndarray) -> "ChargeSet":
         """The same charges moved rigidly by offset (d,) (a moving obstacle)."""
         new = object.__new__(ChargeSet)
-        new.points, new.charges, new.dim = self.points + offset, self.charges, self.dim
+        new.__dict__.update(self.__dict__)
+        new.points = self.points + offset
         new._B = self._B.copy()
         new._B[: self.dim] = -2.0 * new.points.T
         new._B[self.dim + 1] = np.einsum("kd,kd->k", new.points, new.points)
         new._Q = self._Q.copy()
-        new._Q[:, 1:] = self.charges[:, None] * new.points
-        new.centre, new.reach = self.centre + offset, self.reach
+        new._Q[:, 1:] = new.points
+        new.centre = self.centre + offset
         return new
 
 
@@ -256,21 +292,23 @@ def charge_potential(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float
 class SurfaceCharges:
     """The boundary of one bulky obstacle turned into charges (built once per run).
 
-    name; points (K, d) quadrature points beta_k (pushed out along the normals by ``inflate``);
-    charges (K,) q_k = rho dS_k / area; center0 (d,) the obstacle's centre when sampled (moving
-    obstacles translate the points by center(t) - center0); reach [units]: the largest distance
-    of a point from center0 (broad phase).
+    name; points (K, d) quadrature points beta_k; charges (K,) q_k = rho dS_k / area;
+    radius [units]: distances are measured from this far out (agent radius + margin, see
+    :class:`ChargeSet`); center0 (d,) the obstacle's centre when sampled (moving obstacles
+    translate the points by center(t) - center0); reach [units]: the largest distance of a
+    point from center0 (broad phase).
     """
 
     name: str
     points: np.ndarray
     charges: np.ndarray
+    radius: float
     center0: np.ndarray
     reach: float
 
 
 def surface_charges(obstacle: Obstacle, rho: float, n_points: int,
-                    inflate: float = 0.0) -> SurfaceCharges | None:
+                    radius: float = 0.0) -> SurfaceCharges | None:
     """Charges for eq. (26) from ``obstacle.boundary_samples(n_points)``.
 
     Returns None when the boundary has no measure (a point obstacle of radius 0): the caller
@@ -280,11 +318,11 @@ def surface_charges(obstacle: Obstacle, rho: float, n_points: int,
     area = float(np.sum(smp.weights))
     if not area > 0.0:
         return None
-    pts = np.asarray(smp.points, float) + inflate * np.asarray(smp.normals, float)
+    pts = np.array(smp.points, float)
     q = rho * np.asarray(smp.weights, float) / area
     c0 = np.asarray(obstacle.center, float).copy()
     reach = float(np.sqrt(((pts - c0) ** 2).sum(1).max()))
-    return SurfaceCharges(obstacle.name, pts, q, c0, reach)
+    return SurfaceCharges(obstacle.name, pts, q, float(radius), c0, reach)
 
 
 class ObstacleField:
@@ -295,10 +333,11 @@ class ObstacleField:
         delta: sensing range [units]; model: ``auto`` (point obstacles by eq. (25), every other
         shape by the surface integral (26)), ``point`` (every obstacle as a point charge at its
         centre) or ``surface`` (every obstacle with a boundary by (26));
-        n_points: quadrature points asked from each boundary; inflate: push the quadrature
-        points out by this distance along the normals [units] (the agent radius plus the
-        obstacle's margin, so the potential is infinite where the agent's *surface* touches).
-        inflate_margin: add each obstacle's own ``margin`` to ``inflate``.
+        n_points: quadrature points asked from each boundary; radius [units]: bulky obstacles
+        are felt from the surface of an agent of this radius (distance |x - beta| - radius,
+        see :class:`ChargeSet`), so the potential is infinite where the agent's body touches;
+        add_margin: add each obstacle's own ``margin`` to ``radius``. Point obstacles keep
+        eq. (25) exactly (the paper's point agents).
 
     The quadrature is computed once here; :meth:`field` moves the points rigidly with the
     obstacles it is given (matched by name; a static scene passes the very objects given here,
@@ -309,8 +348,8 @@ class ObstacleField:
     dense_limit = 200_000
 
     def __init__(self, obstacles: Sequence[Obstacle], rho: float, delta: float,
-                 model: str = "auto", n_points: int = 1000, inflate: float = 0.0,
-                 inflate_margin: bool = True):
+                 model: str = "auto", n_points: int = 1000, radius: float = 0.0,
+                 add_margin: bool = True):
         if model not in ("auto", "point", "surface"):
             raise ValueError(f"model must be auto, point or surface, got {model!r}")
         self._static = tuple(obstacles)  # kept alive, so identity means 'not moved'
@@ -322,7 +361,7 @@ class ObstacleField:
             as_point = model == "point" or (model == "auto" and getattr(ob, "kind", "") == "point")
             sc = None
             if not as_point:
-                grow = inflate + (float(getattr(ob, "margin", 0.0)) if inflate_margin else 0.0)
+                grow = radius + (float(getattr(ob, "margin", 0.0)) if add_margin else 0.0)
                 sc = surface_charges(ob, self.rho, n_points, grow)
             if sc is None:
                 self.point_names.append(ob.name)
@@ -332,9 +371,11 @@ class ObstacleField:
         self.dim = len(obstacles[0].center) if len(obstacles) else 0
         self.point_centres = np.array(point_centres, float).reshape(len(point_centres),
                                                                     self.dim)
-        self._sets = [ChargeSet(sc.points, sc.charges) for sc in self.surfaces]
+        self._sets = [ChargeSet(sc.points, sc.charges, sc.radius) for sc in self.surfaces]
         self._all = ChargeSet(np.vstack([sc.points for sc in self.surfaces]),
-                              np.concatenate([sc.charges for sc in self.surfaces])) \
+                              np.concatenate([sc.charges for sc in self.surfaces]),
+                              np.concatenate([np.full(len(sc.charges), sc.radius)
+                                              for sc in self.surfaces])) \
             if self.surfaces else None
         self._points = ChargeSet(self.point_centres, np.full(len(self.point_centres), self.rho))
         self._centres0 = np.array([sc.center0 for sc in self.surfaces]).reshape(
@@ -388,7 +429,8 @@ class ObstacleField:
                 w += cs.field(x, self.delta)
                 continue
             # broad phase: only the agents that can see a point of this obstacle
-            near = ((x - centres[k]) ** 2).sum(1) < (self.delta + self.surfaces[k].reach) ** 2
+            reach = self.delta + self.surfaces[k].reach + self.surfaces[k].radius
+            near = ((x - centres[k]) ** 2).sum(1) < reach**2
             if np.any(near):
                 w[near] += cs.field(x[near], self.delta)
         return w

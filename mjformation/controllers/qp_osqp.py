@@ -160,10 +160,16 @@ class OsqpQp:
         self._solver.warm_start(x=x, y=y)
 
     # ------------------------------------------------------------------ solve
-    def solve(self) -> QpSolution:
-        """Solve from the current values; see the module docstring for ``trusted``."""
+    def solve(self, x0: np.ndarray | None = None) -> QpSolution:
+        """Solve from the current values; see the module docstring for ``trusted``.
+
+        x0: an optional primal warm start (e.g. the previous plan shifted by one step); the
+        dual warm start stays OSQP's (or the last trusted one after a failure).
+        """
         if self._restore and self._good is not None:
-            self._solver.warm_start(x=self._good[0], y=self._good[1])
+            self._solver.warm_start(x=self._good[0] if x0 is None else x0, y=self._good[1])
+        elif x0 is not None:
+            self._solver.warm_start(x=x0)
         t0 = time.perf_counter()
         if self._ext is not None:
             self._ext.solve()

@@ -728,6 +728,7 @@ class Supervisor:
         self.t_enter = 0.0
         self.events: list[dict[str, Any]] = []
         self._pending: tuple[Edge, str, float] | None = None
+        self._manual: Edge | None = None
         self._blend: tuple[float, float, np.ndarray] | None = None  # (start, T, from offsets)
         self._direction = np.zeros(self.dim)
         self._direction[0] = 1.0
@@ -842,7 +843,7 @@ class Supervisor:
         ctx = GuardContext(t, t - self.t_enter, positions, velocities, centre,
                            self._direction, obstacles, target[0])
         take: tuple[Edge, str, float, bool] | None = None
-        manual = getattr(self, "_manual", None)
+        manual = self._manual
         if self._pending is not None:
             e, why, tg = self._pending
             if t - self.t_enter >= v.dwell - 1e-9:
