@@ -170,6 +170,8 @@ _EXTRA_COMMANDS: list[Callable] = []
 
 
 def _register_extras() -> None:
+    if "compare" in COMMANDS:  # main() may run many times in one process (tests)
+        return
     try:
         from mjformation.campaign import cli as campaign_cli
     except ImportError:

@@ -26,7 +26,8 @@ Only pairs whose agents both hold the shape (``active``) count; N is the number 
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -94,6 +95,20 @@ def hinf_index(t: np.ndarray, phi_series: np.ndarray, w_sq: np.ndarray | None, d
     return {"phi_integral": integral, "initial_term": initial, "w_energy": energy,
             "disturbance_term": disturbance, "denominator": den,
             "index": integral / den if den > 0 else float("nan")}
+
+
+def index_series(t: np.ndarray, phi_series: np.ndarray, w_sq: np.ndarray | None, dt: float,
+                 n_agents: int, alpha: float = 1.0, beta: float = 1.0) -> np.ndarray:
+    """I(t) (T+1,): the index (13) with the integrals taken up to t (the curves of Fig. 5)."""
+    t = np.asarray(t, float)
+    ph = np.asarray(phi_series, float)
+    num = np.concatenate([[0.0], np.cumsum(0.5 * (ph[1:] + ph[:-1]) * np.diff(t))])
+    w = np.zeros(len(t))
+    if w_sq is not None and len(w_sq):
+        w[1:] = np.cumsum(np.asarray(w_sq, float)[: len(t) - 1]) * dt
+    den = alpha * 2.0 * ph[0] + beta * w / n_agents
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
 
 
 def df1_check(t: np.ndarray, phi_series: np.ndarray, tol: float = 0.01) -> dict[str, Any]:

@@ -135,5 +135,5 @@ def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
             "iterations_median": float(np.median(traj.iterations)) if T else 0.0,
             "status_counts": {str(s): int(c) for s, c in zip(status, counts)},
         },
-        "events": len(traj.events),
+        "events": sum(not e.get("deferred") for e in traj.events),
     }

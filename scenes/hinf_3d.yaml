@@ -12,7 +12,7 @@ agents:
   dynamics: single_integrator
   max_input: 10.0
   max_velocity: 10.0
-  velocity_gain: 2000.0
+  velocity_gain: 1000.0
   initial: {kind: slots}
 formation:
   shape: offsets

@@ -35,5 +35,5 @@ hinf:
   coupling: {kind: switching, graphs: [ring, complete], period: 3.0}
   rho: 0.5
   delta: 3.0
-  obstacle_model: point
+  obstacle_model: auto     # point obstacles by eq. (25), bulky ones by eq. (26)
 render: {camera: follow, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 90}

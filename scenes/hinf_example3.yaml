@@ -13,7 +13,7 @@ agents:
   dynamics: single_integrator
   max_input: 20.0
   max_velocity: 20.0
-  velocity_gain: 2000.0
+  velocity_gain: 1000.0
   initial: {kind: slots}
 formation: {shape: square, spacing: 1.0}
 reference: {kind: straight, velocity: [0.5, 0.0], start: [0.0, 0.0], length: 100}

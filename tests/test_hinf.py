@@ -9,16 +9,32 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjformation.controllers.base import AgentModel, ControlSetup, Observation, ParamError, \
-    RefSample
+from mjformation.controllers.base import (
+    AgentModel,
+    ControlSetup,
+    Observation,
+    ParamError,
+    RefSample,
+)
 from mjformation.controllers.hinf import HinfController
 from mjformation.controllers.potentials import PhiParams, phi
 from mjformation.errors import ScenarioError
-from mjformation.formation.graphs import GraphSpecError, RangeGraph, coupling_matrix, \
-    make_graph, paper_matrices
+from mjformation.formation.graphs import (
+    GraphSpecError,
+    RangeGraph,
+    coupling_matrix,
+    make_graph,
+    paper_matrices,
+)
 from mjformation.geometry.point import PointObstacle
-from mjformation.hinf_index import df1_check, disagreement, formation_error, hinf_index, \
-    hinf_metrics
+from mjformation.hinf_index import (
+    df1_check,
+    disagreement,
+    formation_error,
+    hinf_index,
+    hinf_metrics,
+    index_series,
+)
 
 S = np.sqrt(2.0) / 2.0
 DIAMOND = np.array([[-S, 0.0], [0.0, S], [S, 0.0], [0.0, -S]])  # A12 = (s, s), A13 = (2s, 0), ...
@@ -300,7 +316,10 @@ def test_range_graph_links_break_and_fail():
     x3[1, 0] = 1.6
     assert (0, 1) not in h.links(0.0, x3).pairs()
     k = make_graph({"kind": "knn", "k": 1}, 4)
-    assert sorted(k.links(0.0, x).pairs()) == [(0, 1), (1, 2), (2, 3)]  # 1's nearest is 0: or
+    assert sorted(k.links(0.0, x).pairs()) == [(0, 1), (2, 3)]
+    # 2 nearest, symmetrised with "or", within range 2: (0, 2) at 2.5 is out of range
+    k = make_graph({"kind": "knn", "k": 2, "range": 2.0}, 4)
+    assert sorted(k.links(0.0, x).pairs()) == [(0, 1), (1, 2), (1, 3), (2, 3)]
     rng = np.random.default_rng(0)
     pts = rng.uniform(0, 10, (300, 2))
     f = RangeGraph(300, 2.0, failure=0.5, seed=1)
@@ -337,6 +356,15 @@ def test_disagreement_formation_error_and_index():
     assert idx["initial_term"] == pytest.approx(2.0 * ph[0])  # (1/N) sum over all i, j
     assert idx["disturbance_term"] == pytest.approx(3.0 * 2.0 * 0.5 * (T - 1) / n)
     assert idx["index"] == pytest.approx(idx["phi_integral"] / idx["denominator"])
+    series = index_series(t, ph, w_sq, 0.5, n, alpha=1.0, beta=3.0)
+    assert series[-1] == pytest.approx(idx["index"]) and series[0] == 0.0
+    from types import SimpleNamespace
+
+    traj = SimpleNamespace(t=t, positions=pos, ref_positions=ref, active=None, dt=0.5)
+    m = hinf_metrics(traj, {"w_sq": w_sq, "rho_min": 0.5}, alpha=1.0, beta=3.0)["hinf"]
+    assert m["index"] == pytest.approx(idx["index"]) and m["rho_min"] == 0.5
+    assert m["disagreement"]["initial"] == pytest.approx(ph[0])
+    assert m["paper_formation_error"]["final"] == pytest.approx(e[-1])
     d = df1_check(t, np.array([1.0, 0.5, 0.02, 0.005, 0.002, 0.001]), tol=0.01)
     assert d["converged"] and d["settling_time"] == pytest.approx(1.5)
 

@@ -184,7 +184,7 @@ def test_sphere_quadrature_converges_to_point_charge():
     for n in (50, 200, 800, 3200):
         w = ObstacleField([sph], 0.5, 100.0, n_points=n, radius=0.0).field(x)
         errs.append(np.abs(w - exact).max() / np.abs(exact).max())
-    assert all(b < a for a, b in zip(errs, errs[1:])), errs
+    assert all(b < a for a, b in zip(errs[:-1], errs[1:], strict=True)), errs
     assert errs[-1] < 1e-3, errs
 
 
@@ -220,7 +220,7 @@ def test_rectangle_quadrature_converges_to_exact_line_integral():
     for n in (40, 160, 640, 2560):
         w = ObstacleField([box], rho, 100.0, n_points=n, radius=0.0).field(x)
         errs.append(np.abs(w - exact).max() / np.abs(exact).max())
-    assert all(b < a for a, b in zip(errs, errs[1:])), errs
+    assert all(b < a for a, b in zip(errs[:-1], errs[1:], strict=True)), errs
     assert errs[-1] < 1e-3, errs
 
 
@@ -232,7 +232,7 @@ def test_box3d_quadrature_converges_to_fine_reference():
     ref = ObstacleField([box], 0.5, 100.0, n_points=60000, radius=0.0).field(x)
     errs = [np.abs(ObstacleField([box], 0.5, 100.0, n_points=n, radius=0.0).field(x) - ref)
             .max() / np.abs(ref).max() for n in (100, 400, 1600)]
-    assert all(b < a for a, b in zip(errs, errs[1:])), errs
+    assert all(b < a for a, b in zip(errs[:-1], errs[1:], strict=True)), errs
     assert errs[-1] < 5e-3, errs
 
 
@@ -274,7 +274,8 @@ def test_agent_radius_keeps_the_body_off_the_boundary():
     gaps = [0.3, 0.1, 0.01, 1e-3]
     pot = [f.potential(p_near(gp))[0] for gp in gaps]
     mag = [np.linalg.norm(f.field(p_near(gp))) for gp in gaps]
-    assert all(b > a for a, b in zip(pot, pot[1:]))  # grows like log(1 / gap) at a corner
+    # grows like log(1 / gap) at a corner
+    assert all(b > a for a, b in zip(pot[:-1], pot[1:], strict=True))
     assert mag[-1] > 100 * mag[0]  # and the field like 1 / gap
     # the margin is added
     m = ObstacleField([Box("m", [0.0, 0.0], [0.5, 0.5], margin=0.1)], 0.5, 3.0, radius=0.15)

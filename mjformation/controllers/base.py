@@ -102,7 +102,9 @@ class Observation:
     positions, velocities: (N, d); reference: the slots now; obstacles: the obstacles at t
     (moved if they move); mode: the hybrid automaton's current vertex ("" without one);
     active: (N,) False for agents that do not hold a shape (dismissed);
-    neighbours: optional (N, N) symmetric coupling weights J_ij(t) >= 0 (H-infinity).
+    neighbours: optional (N, N) symmetric interaction mask in [0, 1] from the hybrid
+    supervisor: pairs with 0 neither hold relative positions nor couple (split sub-groups);
+    None = every pair.
     """
 
     step: int

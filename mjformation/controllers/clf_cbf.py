@@ -126,8 +126,8 @@ class ClfCbfParams:
     agent_barriers: bool = True
     agent_margin: float = 0.1
     max_obstacles_per_agent: int = 4
-    pair_slack_weight: float = 1e3
-    obstacle_slack_weight: float = 1e5
+    pair_slack_weight: float = 100.0
+    obstacle_slack_weight: float = 1e3
     backoff: float = 1e-3
     all_pairs_max_agents: int = 20
     eps: float = 1e-5
@@ -192,6 +192,14 @@ class ClfCbfLayout:
         self.f2p = a00 * a00 + a01 * a10  # p_{k+2} = f2p p + f2v v + G2 u (input held)
         self.f2v = a00 * a01 + a01 * a11
         self.c_pair = 2.0 * model.radius + params.agent_margin + params.backoff
+        # A barrier must act from the distance at which the input bound can still stop the
+        # fastest approach (R1 feasible on entry: dt w - gamma h <= 0): h >= dt w_max / gamma,
+        # w_max = sqrt(d) v_max for an obstacle (plus its own speed), twice that for a pair.
+        w_obs = np.sqrt(model.dim) * model.max_velocity + float(
+            np.max(np.linalg.norm(table.velocities, axis=1), initial=0.0))
+        self.range_obstacle = max(params.sensing_range, dt * w_obs / self.gamma)
+        self.range_pair = max(params.sensing_range,
+                              dt * 2.0 * np.sqrt(model.dim) * model.max_velocity / self.gamma)
         # LQR on one axis: V, K and the decrease rate it guarantees.
         Q = np.diag([params.q_position, params.q_velocity])
         R = np.array([[params.r_input]])
@@ -350,7 +358,7 @@ class ClfCbfLayout:
         # --- obstacle slots
         if K > 0:
             nk = N * K
-            slots = nearest_slots(p, self.table, K, prm.sensing_range)
+            slots = nearest_slots(p, self.table, K, self.range_obstacle)
             n, b = slot_halfspaces(p, slots, self.table)
             active = slots >= 0
             h0 = np.einsum("nkd,nd->nk", n, p) - b
@@ -380,7 +388,7 @@ class ClfCbfLayout:
             cp = self.c_pair
             h0 = dist - cp
             h1 = np.einsum("md,md->m", n, F1[I] - F1[J]) - cp
-            active = h0 <= prm.sensing_range
+            active = h0 <= self.range_pair
             coef = np.concatenate([n, -n], axis=1)
             coo[c: c + 2 * M * d] = (c1 * coef).ravel()
             l[r: r + M] = np.where(active, (1.0 - gam) * h0 - h1, -INF)
@@ -421,6 +429,13 @@ def build_clf_cbf_qp(model: AgentModel, positions: np.ndarray, velocities: np.nd
     return layout.matrices(layout.values(np.asarray(positions, float),
                                          np.asarray(velocities, float), reference,
                                          reference.velocities), stage)
+
+
+def pair_range(model: AgentModel, params: ClfCbfParams) -> float:
+    """The effective pair sensing range: sensing_range, at least dt 2 sqrt(d) v_max / gamma."""
+    gamma = 1.0 - float(np.exp(-params.cbf_rate * model.dt))
+    return max(params.sensing_range,
+               model.dt * 2.0 * np.sqrt(model.dim) * model.max_velocity / gamma)
 
 
 def braking_input(model: AgentModel, p: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -498,10 +513,11 @@ class ClfCbfController(Controller):
     def _pair_pattern(self, p: np.ndarray) -> None:
         prm = self.params
         c = 2.0 * self.model.radius + prm.agent_margin
-        if self.layout is None or not self.layout.pairs.covers(p, prm.sensing_range, c):
+        rng = pair_range(self.model, prm)
+        if self.layout is None or not self.layout.pairs.covers(p, rng, c):
             if self.layout is not None:
                 self.rebuilds += 1
-            self._build(PairPattern(self.model.n_agents, p, 2.0 * prm.sensing_range, c))
+            self._build(PairPattern(self.model.n_agents, p, 2.0 * rng, c))
 
     def __call__(self, obs: Observation) -> Command:
         t_start = time.perf_counter()
@@ -552,7 +568,13 @@ class ClfCbfController(Controller):
         u = np.clip(x[: lay.nu], -umax, umax)
         slack = float(np.max(x[lay.n0:], initial=0.0)) if stage > 0 else 0.0
         violation = self._hard_violation(vals, np.concatenate([u, x[lay.nu: lay.n0]]))
-        info = SolveInfo(status=SOLVED if stage == 0 else RELAXED,
+        # A later stage whose input meets every hard row anyway (stage 0 failed numerically,
+        # e.g. max iterations, and the slacks stayed at the solver residual) is a solved
+        # step: the test is the stage-0 rows' violation, within 1 % of the back-off.
+        relaxed = stage > 0 and violation > 0.01 * lay.params.backoff
+        if not relaxed:
+            slack = 0.0
+        info = SolveInfo(status=RELAXED if relaxed else SOLVED,
                          solver_status=statuses[-1], iterations=iters, solve_time=solve_time,
                          slack=slack, violation=violation, fallback=False,
                          message=(f"clf_slack={x[lay.nu]:.3g}" if stage == 0 else

@@ -60,8 +60,7 @@ from mjformation.controllers.potentials import (
     pair_gain_bound,
     phi,
 )
-from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_graph_spec, \
-    make_graph
+from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_graph_spec, make_graph
 
 DRIFTS = ("reference", "paper", "none")
 _ANALYTIC_INFO = SolveInfo(status=ANALYTIC)  # frozen: one instance serves every step
@@ -220,7 +219,7 @@ class HinfController(Controller):
         pp = self.phi_p
         self._exp_rates = np.array([-1.0 / pp.L_a**2, -1.0 / pp.L_r**2])[:, None, None]
         self._amps = np.array([pp.a, -pp.b])
-        self._dense_cache: dict[int, np.ndarray] = {}
+        self._dense_cache: dict[int, tuple] = {}
         self._t_end = setup.n_steps * self.dt
         if p.check_sampling:
             self._check_sampling()
@@ -272,7 +271,7 @@ class HinfController(Controller):
         x = obs.positions
         ref = obs.reference
         t = obs.t
-        act = obs.active
+        act = None if obs.active is None else np.asarray(obs.active, bool)
         all_active = act is None or bool(act.all())
         mask = obs.neighbours
         y = x - ref.offsets  # e_ij = y_j - y_i
@@ -309,9 +308,9 @@ class HinfController(Controller):
         self._record(obs.step, rho_min, w_sq, sat)
         return Command(u=u, kind=VELOCITY, info=_ANALYTIC_INFO)
 
-    def _dense_links(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
-        """(J weights (N, N) with zero diagonal, their row sums (N,), any link weight > 0) of
-        the static graph at t, cached per graph."""
+    def _dense_links(self, t: float) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
+        """(J weights (N, N) with zero diagonal, their row sums (N,), any weight > 0, the
+        linked pairs as 0/1 (N, N)) of the static graph at t, cached per graph."""
         links = self.graph.links(t)
         hit = self._dense_cache.get(id(links))
         if hit is None:
@@ -410,9 +409,9 @@ class HinfController(Controller):
         rho_min: min over the run of phi over the interacting pairs (the paper's lower bound
         rho of eq. (8), not the obstacle rho); rho_min_last: the same at the last step (once
         the shape is held; phi -> 0 for large errors, so rho_min is ~0 from far starts);
-        rho_min_series (T,); phi_max = phi's largest
-        value (at e = 0 for the paper's weights); w_sq (T,): sum_i |w_i|^2 per step
-        [units^2/s^2]; w_max: max_t sqrt(w_sq); saturated_steps: steps with a clipped command.
+        rho_min_series (T,); phi_max: phi's largest value (at e = 0 for the paper's weights);
+        w_sq (T,): sum_i |w_i|^2 per step [units^2/s^2]; w_max: max_t sqrt(w_sq);
+        saturated_steps: steps with a clipped command.
         """
         T = self._steps
         r = self._rho_min[:T]

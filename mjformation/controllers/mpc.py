@@ -13,7 +13,7 @@ U_0..U_{h-1} (N d each), plus one slack sigma_ij >= 0 per agent i and step j:
               sigma >= 0
 
 The QP is solved in error coordinates E_j = X_j - R_j, W_j = U_j - a_j (R_j = [r_j; rv_j]):
-the dynamics rows become E_{j+1} - A E_j - B W_j = R_{j+1} - A R_j - B a_j (the reference's
+the dynamics rows become E_{j+1} - A E_j - B W_j = A R_j + B a_j - R_{j+1} (the reference's
 own defect), bounds and half-spaces are shifted by the reference, and every number in the QP
 is an error, not an absolute coordinate, so OSQP's relative tolerance means the same thing
 anywhere in the scene and the warm start carries over between steps.
@@ -129,6 +129,7 @@ class MpcParams:
     max_iter: int = 4000
     rho: float = 0.1
     adaptive_rho: bool = True
+    polish: bool = False
 
 
 class MpcLayout:
@@ -330,10 +331,12 @@ class MpcLayout:
         R[:, :, d:] = r_v
         a = np.zeros((h, N, d)) if a is None else a
         self.R, self.a = R, a
-        pn = R[1:, :, :d] - (self.a00 * R[:-1, :, :d] + self.a01 * R[:-1, :, d:]
-                              + self.b0 * a)
-        vn = R[1:, :, d:] - (self.a10 * R[:-1, :, :d] + self.a11 * R[:-1, :, d:]
-                              + self.b1 * a)
+        # X = R + E, U = a + W in X_{j+1} = A X_j + B U_j:
+        #   E_{j+1} - A E_j - B W_j = A R_j + B a_j - R_{j+1}
+        pn = (self.a00 * R[:-1, :, :d] + self.a01 * R[:-1, :, d:] + self.b0 * a) \
+            - R[1:, :, :d]
+        vn = (self.a10 * R[:-1, :, :d] + self.a11 * R[:-1, :, d:] + self.b1 * a) \
+            - R[1:, :, d:]
         defect = np.concatenate([pn, vn], axis=2).ravel()
         sl = slice(N * self.n, self.row_dyn_end)
         self.l[sl] = defect
@@ -502,7 +505,8 @@ class MpcController(Controller):
         self._obstacles_ref: Any = setup.obstacles
         p = self.params
         self.settings = osqp_settings(eps_abs=p.eps, eps_rel=p.eps, max_iter=p.max_iter,
-                                      rho=p.rho, adaptive_rho=p.adaptive_rho)
+                                      rho=p.rho, adaptive_rho=p.adaptive_rho,
+                                      polishing=p.polish)
         self.plan: tuple[np.ndarray, np.ndarray] | None = None  # (X, U) of the last solve
         self.plan_step = -10
         self.last_rows: dict[str, np.ndarray] = {}

@@ -43,8 +43,8 @@ grown obstacle's rounded corners); with r = 0 it is eqs. (23)-(26) exactly.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -252,7 +252,7 @@ class ChargeSet:
             return np.zeros(len(x))
         return (1.0 / got[1]) @ self.charges
 
-    def translated(self, offset: np.ndarray) -> "ChargeSet":
+    def translated(self, offset: np.ndarray) -> ChargeSet:
         """The same charges moved rigidly by offset (d,) (a moving obstacle)."""
         new = object.__new__(ChargeSet)
         new.__dict__.update(self.__dict__)
@@ -393,7 +393,7 @@ class ObstacleField:
         """(per-obstacle surface charge sets, all of them in one set or None when moved,
         surface centres (S, d), the point charges) with the obstacles at ``obstacles``."""
         if obstacles is None or (len(obstacles) == len(self._static) and all(
-                a is b for a, b in zip(obstacles, self._static))):
+                a is b for a, b in zip(obstacles, self._static, strict=True))):
             return self._sets, self._all, self._centres0, self._points
         sets = list(self._sets)
         centres = self._centres0.copy()

@@ -125,11 +125,18 @@ class OsqpQp:
         self._ext = ext if ext is not None and hasattr(ext, "update_data_vec") else None
         self._good: tuple[np.ndarray, np.ndarray] | None = None
         self._restore = False
+        self._rejected = ""
 
     # ------------------------------------------------------------------ data
     def update(self, q: np.ndarray | None = None, l: np.ndarray | None = None,
                u: np.ndarray | None = None, Ax: np.ndarray | None = None) -> None:
-        """New values: q (n,), l, u (m,), Ax (nnz(A),) in ``self.A.data`` order."""
+        """New values: q (n,), l, u (m,), Ax (nnz(A),) in ``self.A.data`` order.
+
+        OSQP silently keeps its old data when it rejects an update (crossed bounds, a wrong
+        size): that is checked here, and the next :meth:`solve` then reports an untrusted
+        ``update rejected`` answer instead of solving the stale problem.
+        """
+        self._rejected = ""
         if q is not None:
             self.q = np.array(q, float)
         if l is not None:
@@ -137,13 +144,22 @@ class OsqpQp:
         if u is not None:
             self.u = np.minimum(u, OSQP_INF)
         if Ax is not None:
+            if len(Ax) != self.A.nnz:
+                raise SolverError(f"Ax has {len(Ax)} values for a pattern of {self.A.nnz}")
             self.A.data[:] = Ax
+        if (l is not None or u is not None) and np.any(self.l > self.u):
+            self._rejected = "crossed bounds (l > u)"
+            return
         if self._ext is not None:
+            code = 0
             if q is not None or l is not None or u is not None:
-                self._ext.update_data_vec(q=q, l=None if l is None else self.l,
-                                          u=None if u is None else self.u)
-            if Ax is not None:
-                self._ext.update_data_mat(P_x=None, P_i=None, A_x=self.A.data, A_i=None)
+                code = self._ext.update_data_vec(q=q, l=None if l is None else self.l,
+                                                 u=None if u is None else self.u)
+            if Ax is not None and not code:
+                code = self._ext.update_data_mat(P_x=None, P_i=None, A_x=self.A.data,
+                                                 A_i=None)
+            if code:
+                self._rejected = f"OSQP rejected the update (error {code})"
         else:
             kw: dict[str, Any] = {}
             if q is not None:
@@ -166,6 +182,12 @@ class OsqpQp:
         x0: an optional primal warm start (e.g. the previous plan shifted by one step); the
         dual warm start stays OSQP's (or the last trusted one after a failure).
         """
+        if self._rejected:
+            nan = np.full(self.n, np.nan)
+            return QpSolution(x=nan, y=np.full(self.m, np.nan), status=self._rejected,
+                              status_val=-1, iterations=0, solve_time=0.0, trusted=False,
+                              violation=float("inf"),
+                              infeasible=self._rejected.startswith("crossed"))
         if self._restore and self._good is not None:
             self._solver.warm_start(x=self._good[0] if x0 is None else x0, y=self._good[1])
         elif x0 is not None:

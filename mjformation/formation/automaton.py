@@ -61,8 +61,9 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -539,7 +540,7 @@ def shape_links(slots: np.ndarray, tol: float = 0.05) -> tuple[tuple[int, int], 
     np.fill_diagonal(d, np.inf)
     limit = (1.0 + tol) * d.min(1).max()
     i, j = np.nonzero(np.triu(d <= limit, 1))
-    return tuple((int(a), int(b)) for a, b in zip(i, j))
+    return tuple((int(a), int(b)) for a, b in zip(i, j, strict=True))
 
 
 def _group(raw: Mapping[str, Any], agents: tuple[int, ...], center_offset: np.ndarray, dim: int,
@@ -602,6 +603,9 @@ def _vertex(name: str, raw: Any, n: int, dim: int, defaults: Mapping[str, Any], 
         return Vertex(name, DISMISSED, (), align, dwell, ttime)
     if not shape_keys:
         return Vertex(name, BASE, (), align, dwell, ttime)
+    if "shape" not in v:
+        raise _err("give the vertex's shape (or no shape keys at all for the scenario's "
+                   "formation)", file, f"{key}.shape")
     grp = _group({k: v[k] for k in shape_keys}, tuple(range(n)), np.zeros(dim), dim, file, key)
     return Vertex(name, SHAPE, (grp,), align, dwell, ttime)
 

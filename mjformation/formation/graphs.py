@@ -27,8 +27,9 @@ written in a scenario's ``hinf.coupling`` (a mapping, or just the kind name):
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -83,7 +84,7 @@ class Links:
         return A
 
     def pairs(self) -> list[tuple[int, int]]:
-        return [(int(a), int(b)) for a, b in zip(self.i, self.j)]
+        return [(int(a), int(b)) for a, b in zip(self.i, self.j, strict=True)]
 
 
 def empty_links() -> Links:
@@ -122,7 +123,7 @@ class CouplingGraph(ABC):
     def needs_positions(self) -> bool:
         return False
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - a no-op for the stateless graphs
         """Forget state (hysteresis, random stream) before a run."""
 
 
@@ -350,7 +351,7 @@ def _matrix(raw: Any, path: str, n: int | None) -> np.ndarray:
     try:
         M = np.asarray(raw, float)
     except (TypeError, ValueError):
-        raise GraphSpecError(path, "must be a square matrix of numbers")
+        raise GraphSpecError(path, "must be a square matrix of numbers") from None
     if M.ndim != 2 or M.shape[0] != M.shape[1] or M.shape[0] < 1:
         raise GraphSpecError(path, f"must be a square matrix, got shape {M.shape}")
     if n is not None and M.shape[0] != n:

@@ -1,0 +1,399 @@
+"""CLF-CBF QP: the rows are the stated linearisations, solutions meet them, the relaxation
+ladder and the fallback behave, and the thesis variant reproduces its published numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mjformation.controllers import make_controller
+from mjformation.controllers.base import ControlSetup, Observation, ParamError, RefSample
+from mjformation.controllers.clf_cbf import (
+    ClfCbfController,
+    ClfCbfLayout,
+    ClfCbfParams,
+    build_clf_cbf_qp,
+)
+from mjformation.controllers.clf_cbf_thesis import ClfCbfThesisController
+from mjformation.controllers.qp_barriers import ObstacleTable, PairPattern
+from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, row_violation
+from mjformation.dynamics import double_integrator_axis
+from mjformation.controllers.base import AgentModel
+from mjformation.geometry import Box, Cylinder, Sphere
+from mjformation.scenario.load import load_scenario_dict
+from mjformation.sim.loop import run
+
+
+def model(n=3, d=2, dt=0.1, umax=8.0, vmax=3.0, radius=0.25) -> AgentModel:
+    a, b = double_integrator_axis(dt)
+    return AgentModel("double_integrator", d, n, dt, a, b, umax, vmax, radius)
+
+
+def ref_sample(pos, vel=None, acc=None) -> RefSample:
+    pos = np.asarray(pos, float)
+    vel = np.zeros_like(pos) if vel is None else np.asarray(vel, float)
+    acc = np.zeros_like(pos) if acc is None else np.asarray(acc, float)
+    c = pos.mean(axis=0)
+    return RefSample(pos, vel, acc, c, vel.mean(axis=0), pos - c)
+
+
+def scene_2d():
+    m = model(3, 2)
+    p = np.array([[0.0, 0.0], [0.9, 0.1], [0.2, 1.0]])
+    v = np.array([[0.5, 0.1], [-0.2, 0.0], [0.3, -0.6]])
+    ref = ref_sample(p + [[3.0, 0.0]], vel=[[0.5, 0.0]] * 3, acc=[[0.1, 0.0]] * 3)
+    obstacles = [Sphere("s", [1.2, -0.9], 0.5, margin=0.1),
+                 Box("b", [0.8, 1.8], [0.4, 0.3], [25.0], margin=0.05)]
+    return m, p, v, ref, obstacles
+
+
+def exact_next(m: AgentModel, p, v, u):
+    (a00, a01), (a10, a11) = m.A_axis
+    b0, b1 = m.B_axis[:, 0]
+    return a00 * p + a01 * v + b0 * u, a10 * p + a11 * v + b1 * u
+
+
+# ---------------------------------------------------------------- OSQP wrapper
+def test_csc_map_reorders_values():
+    rows = np.array([2, 0, 1, 0])
+    cols = np.array([0, 1, 1, 0])
+    A, perm = csc_with_map(rows, cols, (3, 2))
+    vals = np.array([1.0, 2.0, 3.0, 4.0])
+    A.data = vals[perm]
+    dense = np.zeros((3, 2))
+    dense[rows, cols] = vals
+    assert np.array_equal(A.toarray(), dense)
+    with pytest.raises(ValueError):
+        csc_with_map(np.array([0, 0]), np.array([1, 1]), (1, 2))
+
+
+def test_osqp_wrapper_statuses():
+    import scipy.sparse as sp
+
+    P = sp.eye(2, format="csc")
+    A = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 0.0]]))
+    qp = OsqpQp(P, np.array([-1.0, -1.0]), A, np.array([1.0, -np.inf]), np.array([1.0, 0.2]))
+    sol = qp.solve()
+    assert sol.trusted and sol.status == "solved"
+    assert row_violation(qp.A, sol.x, qp.l, qp.u) < 1e-5
+    np.testing.assert_allclose(sol.x, [0.2, 0.8], atol=1e-4)
+    qp.update(l=np.array([1.0, 2.0]), u=np.array([1.0, 3.0]))  # x0 >= 2 and x0 + x1 = 1: ok
+    assert qp.solve().trusted
+    qp.update(l=np.array([1.0, 2.0]), u=np.array([1.0, 1.5]))  # 2 <= x0 <= 1.5: infeasible
+    bad = qp.solve()
+    assert not bad.trusted and bad.infeasible
+    qp.update(l=np.array([1.0, -np.inf]), u=np.array([1.0, 0.2]))
+    again = qp.solve()  # restored warm start after the failure
+    assert again.trusted
+    np.testing.assert_allclose(again.x, [0.2, 0.8], atol=1e-4)
+
+
+# ---------------------------------------------------------------- rows
+def test_clf_row_is_the_taylor_expansion_of_V():
+    m, p, v, ref, obstacles = scene_2d()
+    prm = ClfCbfParams()
+    lay = ClfCbfLayout(m, prm, ObstacleTable.build(obstacles, 2, m.radius), PairPattern(3))
+    vals = lay.values(p, v, ref, ref.velocities)
+    qp = lay.matrices(vals)
+    A = qp.A.toarray()
+    P_ag = np.kron(lay.P_axis, np.eye(2))
+    A_ag, B_ag = m.agent_matrices
+
+    def V_next(u):  # V(e+) with e+ = A e + B (u - a_ref), computed from the block matrices
+        e = np.concatenate([p - ref.positions, v - ref.velocities], axis=1)
+        en = e @ A_ag.T + (u - ref.accelerations) @ B_ag.T
+        return float(np.einsum("ni,ij,nj->", en, P_ag, en))
+
+    u_nom = vals.u_nom
+    g = A[0, : lay.nu] * vals.clf_scale
+    eps = 1e-6
+    fd = np.array([(V_next(u_nom + eps * np.eye(6)[k].reshape(3, 2))
+                    - V_next(u_nom - eps * np.eye(6)[k].reshape(3, 2))) / (2 * eps)
+                   for k in range(6)])
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
+    e = np.concatenate([p - ref.positions, v - ref.velocities], axis=1)
+    V_now = float(np.einsum("ni,ij,nj->", e, P_ag, e))
+    # exact at u_nom: row(u_nom) with s = 0 equals ((1-alpha) V - V(e+(u_nom))) / nu + g'u_nom
+    row_at_nom = A[0, : lay.nu] @ u_nom.ravel()
+    assert np.isclose(qp.u[0] - row_at_nom,
+                      ((1 - lay.alpha) * V_now - V_next(u_nom)) / vals.clf_scale)
+    # the nominal LQR input meets the row (alpha = clf_decay * alpha_lqr)
+    assert V_next(u_nom) <= (1 - lay.alpha) * V_now + 1e-9
+    # convexity: the linear row under-estimates V(e+) everywhere
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        u = u_nom + rng.normal(size=(3, 2))
+        assert V_next(u) >= V_next(u_nom) + g @ (u - u_nom).ravel() - 1e-9
+
+
+def test_cbf_rows_are_conservative_linearisations():
+    m, p, v, ref, obstacles = scene_2d()
+    prm = ClfCbfParams(sensing_range=10.0)
+    lay = ClfCbfLayout(m, prm, ObstacleTable.build(obstacles, 2, m.radius, prm.backoff),
+                       PairPattern(3))
+    qp = lay.matrices(lay.values(p, v, ref, ref.velocities))
+    A = qp.A.toarray()
+    gam = lay.gamma
+    rng = np.random.default_rng(1)
+    K = lay.K
+    for trial in range(5):
+        u = rng.uniform(-m.max_input, m.max_input, size=(3, 2))
+        z = np.concatenate([u.ravel(), [0.0]])
+        az = A @ z
+        pn, vn = exact_next(m, p, v, u)
+        for i in range(3):
+            for k, ob in enumerate(obstacles[:K]):
+                row = lay.row_obs + i * K + k
+                # which obstacle fills slot k of agent i: recompute like the layout does
+                slot_ob = sorted(obstacles, key=lambda o: np.linalg.norm(p[i] - o.center)
+                                 - o.bounding_radius - o.margin)[k]
+                infl = slot_ob.margin + m.radius + prm.backoff
+                n, b = slot_ob.halfspace(p[i:i + 1], inflate=infl)
+                h_now = slot_ob.signed_distance(p[i:i + 1])[0] - infl
+                lin_next = float(n[0] @ pn[i] - b[0])
+                # R1 row value minus bound = h_lin(p+) - (1 - gamma) h(p)
+                assert np.isclose(az[row] - qp.l[row], lin_next - (1 - gam) * h_now,
+                                  atol=1e-9)
+                # conservative: the true barrier is at least the linear one (convex shapes)
+                true_next = slot_ob.signed_distance(pn[i:i + 1])[0] - infl
+                assert true_next >= lin_next - 1e-9
+        # pair rows: n'(p_i+ - p_j+) - c versus |p_i+ - p_j+| - c
+        for mm, (i, j) in enumerate(zip(lay.pairs.I, lay.pairs.J)):
+            row = lay.row_pair + mm
+            c = 2 * m.radius + prm.agent_margin + prm.backoff
+            nij = (p[i] - p[j]) / np.linalg.norm(p[i] - p[j])
+            h_now = np.linalg.norm(p[i] - p[j]) - c
+            lin_next = float(nij @ (pn[i] - pn[j]) - c)
+            assert np.isclose(az[row] - qp.l[row], lin_next - (1 - gam) * h_now, atol=1e-9)
+            assert np.linalg.norm(pn[i] - pn[j]) - c >= lin_next - 1e-12
+
+
+def test_high_order_row_predicts_two_steps():
+    m, p, v, ref, obstacles = scene_2d()
+    prm = ClfCbfParams(sensing_range=10.0)
+    lay = ClfCbfLayout(m, prm, ObstacleTable.build(obstacles, 2, m.radius, prm.backoff),
+                       PairPattern(3))
+    qp = lay.matrices(lay.values(p, v, ref, ref.velocities))
+    A = qp.A.toarray()
+    u = np.random.default_rng(2).uniform(-3, 3, size=(3, 2))
+    pn, vn = exact_next(m, p, v, u)
+    pnn, _ = exact_next(m, pn, vn, u)  # input held for the second step
+    i, j = lay.pairs.I[0], lay.pairs.J[0]
+    row = lay.row_pair + lay.M  # R2 of pair 0
+    c = 2 * m.radius + prm.agent_margin + prm.backoff
+    nij = (p[i] - p[j]) / np.linalg.norm(p[i] - p[j])
+    lhs = (nij @ (pnn[i] - pnn[j]) - c) - (1 - lay.gamma) * (nij @ (pn[i] - pn[j]) - c)
+    z = np.concatenate([u.ravel(), [0.0]])
+    assert np.isclose(A[row] @ z - qp.l[row], lhs, atol=1e-9)
+
+
+def test_box_rows_are_input_and_velocity_bounds():
+    m, p, v, ref, obstacles = scene_2d()
+    v = v.copy()
+    v[0, 0] = m.max_velocity + 0.5 * m.B_axis[1, 0] * m.max_input  # above, recoverable
+    v[1, 1] = -m.max_velocity - 1.5 * m.B_axis[1, 0] * m.max_input  # beyond one step
+    qp = build_clf_cbf_qp(m, p, v, ref, obstacles)
+    lo, hi = qp.l[1:7].reshape(3, 2), qp.u[1:7].reshape(3, 2)
+    assert np.all(lo <= hi) and np.all(lo >= -m.max_input) and np.all(hi <= m.max_input)
+    _, v_hi = exact_next(m, p, v, hi)
+    _, v_lo = exact_next(m, p, v, lo)
+    free = (hi < m.max_input - 1e-12) & (hi > -m.max_input + 1e-12)
+    np.testing.assert_allclose(v_hi[free], m.max_velocity, atol=1e-9)
+    free = (lo > -m.max_input + 1e-12) & (lo < m.max_input - 1e-12)
+    np.testing.assert_allclose(v_lo[free], -m.max_velocity, atol=1e-9)
+    assert np.isclose(hi[0, 0], -0.5 * m.max_input)  # back to the bound in one step
+    assert lo[1, 1] == hi[1, 1] == m.max_input  # too fast: the box forces full braking
+
+
+# ---------------------------------------------------------------- controller
+def setup_for(m, obstacles, ref, steps=50):
+    return ControlSetup(model=m, obstacles=tuple(obstacles), preview=lambda k: ref,
+                        n_steps=steps, seed=0)
+
+
+def test_every_solved_qp_meets_its_rows():
+    m, p, v, ref, obstacles = scene_2d()
+    ctrl = ClfCbfController({})
+    ctrl.reset(setup_for(m, obstacles, ref))
+    (a00, a01), (a10, a11) = m.A_axis
+    for k in range(40):
+        obs = Observation(k, k * m.dt, p, v, ref, tuple(obstacles))
+        cmd = ctrl(obs)
+        assert cmd.info.status == "solved"
+        qp = build_clf_cbf_qp(m, p, v, ref, obstacles, ctrl.params)
+        z = np.concatenate([cmd.u.ravel(), [1e9]])  # CLF slack free: check the hard rows
+        az = qp.A @ z
+        assert np.all(az[1:] >= qp.l[1:] - 2e-5) and np.all(az[1:] <= qp.u[1:] + 2e-5)
+        assert cmd.info.violation < 2e-5
+        p, v = exact_next(m, p, v, cmd.u)
+
+
+def test_qp_set_up_once_and_updated():
+    m, p, v, ref, obstacles = scene_2d()
+    ctrl = ClfCbfController({})
+    ctrl.reset(setup_for(m, obstacles, ref))
+    ctrl(Observation(0, 0.0, p, v, ref, tuple(obstacles)))
+    qp0 = ctrl.qps[0]
+    for k in range(1, 5):
+        ctrl(Observation(k, k * m.dt, p + 0.01 * k, v, ref, tuple(obstacles)))
+    assert ctrl.qps[0] is qp0 and ctrl.rebuilds == 0
+
+
+def boxed_in():
+    """One agent in a 0.8 x 0.8 cell whose inflated walls (radius + margin 0.5) overlap it."""
+    m = model(1, 2, umax=5.0)
+    walls = [Box(f"w{k}", c, hs, margin=0.25) for k, (c, hs) in enumerate(
+        [([0.6, 0.0], [0.2, 1.0]), ([-0.6, 0.0], [0.2, 1.0]),
+         ([0.0, 0.6], [1.0, 0.2]), ([0.0, -0.6], [1.0, 0.2])])]
+    p = np.array([[0.0, 0.0]])
+    v = np.array([[2.0, 0.0]])
+    ref = ref_sample([[3.0, 0.0]])
+    return m, walls, p, v, ref
+
+
+def test_boxed_in_agent_is_relaxed_then_recorded():
+    m, walls, p, v, ref = boxed_in()
+    ctrl = ClfCbfController({})
+    ctrl.reset(setup_for(m, walls, ref))
+    cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
+    assert cmd.info.status == "relaxed"
+    assert cmd.info.slack > 0 and cmd.info.violation > 0
+    assert np.all(np.isfinite(cmd.u)) and np.max(np.abs(cmd.u)) <= m.max_input + 1e-9
+
+
+def test_unsolvable_qp_falls_back_to_braking():
+    m, walls, p, v, ref = boxed_in()
+    ctrl = ClfCbfController({"max_iter": 1})  # no stage can finish: force the fallback
+    ctrl.reset(setup_for(m, walls, ref))
+    cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
+    assert cmd.info.status == "fallback" and cmd.info.fallback
+    np.testing.assert_allclose(cmd.u, np.clip(-v / m.dt, -m.max_input, m.max_input))
+    assert "braking" in cmd.info.message
+
+
+def test_large_team_uses_a_neighbour_pattern():
+    n = 30
+    m = model(n, 2, dt=0.1)
+    p = np.stack([np.arange(n) * 1.0, np.zeros(n)], axis=1)
+    v = np.zeros((n, 2))
+    ref = ref_sample(np.stack([np.arange(n) * 0.8 + 4.0, 0.3 * np.sin(np.arange(n))], axis=1))
+    ctrl = ClfCbfController({})
+    ctrl.reset(setup_for(m, [], ref))
+    c = 2 * m.radius + ctrl.params.agent_margin
+    statuses = []
+    for k in range(40):
+        cmd = ctrl(Observation(k, k * m.dt, p, v, ref, ()))
+        statuses.append(cmd.info.status)
+        p, v = exact_next(m, p, v, cmd.u)
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1) + 99 * np.eye(n)
+        assert d.min() >= c - 1e-6
+    assert set(statuses) == {"solved"}
+    assert not ctrl._pairs_full and ctrl.layout.pairs.count < n * (n - 1) // 2
+
+
+def test_three_d_scene_stays_clear():
+    raw = {"name": "cbf3d", "sim": {"control_period": 0.1, "steps": 50, "plant": "linear"},
+           "agents": {"count": 3, "dim": 3, "radius": 0.25, "max_input": 8.0,
+                      "max_velocity": 3.0, "initial": {"kind": "slots"}},
+           "formation": {"shape": "circle", "radius": 0.8},
+           "reference": {"kind": "straight", "start": [-3.0, 0.0, 0.0],
+                         "velocity": [1.5, 0.0, 0.0]},
+           "obstacles": [{"kind": "sphere", "name": "s", "center": [0.0, 0.1, 0.0],
+                          "radius": 0.6, "margin": 0.1},
+                         {"kind": "box", "name": "b", "center": [1.5, -1.0, 0.2],
+                          "half_sizes": [0.3, 0.3, 0.5], "euler_deg": [10, 20, 30]}],
+           "render": {"enabled": False}}
+    sc = load_scenario_dict(raw)
+    res = run(sc, controller="clf_cbf", plant="linear")
+    tr = res.trajectory
+    assert set(tr.status.tolist()) == {"solved"}
+    from mjformation.geometry import obstacles_from_configs, signed_distances
+
+    obs = obstacles_from_configs(sc.obstacles, 3)
+    sd = signed_distances(obs, tr.positions.reshape(-1, 3)) - np.array([0.1, 0.0]) - 0.25
+    assert sd.min() >= -1e-6
+
+
+def test_params_are_validated():
+    with pytest.raises(ParamError):
+        ClfCbfController({"objective": "fastest"})
+    with pytest.raises(ParamError):
+        ClfCbfController({"clf_decay": 0.0})
+    with pytest.raises(TypeError):
+        ClfCbfController({"no_such_key": 1})
+    ctrl = make_controller("clf_cbf", {"objective": "min_norm"})
+    assert ctrl.name == "clf_cbf" and ctrl.command_kind == "acceleration"
+
+
+# ---------------------------------------------------------------- thesis variant
+def thesis_scene(traj="straight", obstacles=(), steps=200):
+    R = 7 if traj == "straight" else 8
+    return load_scenario_dict({
+        "name": f"thesis_{traj}", "render": {"enabled": False},
+        "sim": {"control_period": 0.5, "steps": steps, "plant": "linear", "seed": 0},
+        "agents": {"count": 5, "dim": 2, "radius": 0.5, "max_input": 10.0,
+                   "max_velocity": 50.0, "initial": {"kind": "origin"}},
+        "formation": {"shape": "circle", "radius": R},
+        "reference": {"kind": traj, "time_unit": 0.5},
+        "obstacles": [{"kind": "cylinder", "name": f"o{i}", "center": [x, y], "radius": r,
+                       "height": 2.0} for i, (x, y, r) in enumerate(obstacles)]})
+
+
+def test_thesis_clf_reproduces_straight_no_obstacles():
+    res = run(thesis_scene("straight"), controller="clf_cbf_thesis", plant="linear")
+    assert res.metrics["distance"] == pytest.approx(134.91, rel=0.05)
+    assert res.metrics["energy"] == pytest.approx(87.62, rel=0.05)
+    # in fact it is exact to the printed digits
+    assert abs(res.metrics["distance"] - 134.91) < 0.01
+    assert abs(res.metrics["energy"] - 87.62) < 0.02
+
+
+@pytest.mark.slow
+def test_thesis_clf_wave_rows_of_the_table():
+    one = [(15, 15, 7)]
+    many = [(16, 30, 8), (30, 18, 8), (16, -20, 5), (30, -12, 5), (15, 15, 7)]
+    for traj, obs, dist, energy in (("wave", (), 200.02, 203.60), ("wave", one, 193.12, 230.62),
+                                    ("wave", many, 188.34, 254.08),
+                                    ("shifting_wave", many, 225.30, 812.98)):
+        m = run(thesis_scene(traj, obs), controller="clf_cbf_thesis", plant="linear").metrics
+        assert m["distance"] == pytest.approx(dist, rel=0.01)
+        assert m["energy"] == pytest.approx(energy, rel=0.01)
+
+
+def test_thesis_rows_are_the_written_formulas():
+    sc = thesis_scene("wave", [(15, 15, 7), (30, 18, 8)], steps=5)
+    from mjformation.controllers.base import AgentModel as _AM  # noqa: F401
+    from mjformation.dynamics import agent_model
+    from mjformation.geometry import obstacles_from_configs
+
+    m = agent_model(sc.agents, 0.5)
+    np.testing.assert_allclose(m.A_axis, [[1, 0.5], [0, 1]])
+    np.testing.assert_allclose(m.B_axis, [[0.125], [0.5]])
+    obstacles = obstacles_from_configs(sc.obstacles, 2)
+    ctrl = ClfCbfThesisController({})
+    ctrl.reset(ControlSetup(m, tuple(obstacles), lambda k: None, 5, 0, time_unit=0.5))
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 10, size=(5, 2))
+    v = rng.uniform(-1, 1, size=(5, 2))
+    ref = ref_sample(rng.uniform(0, 10, size=(5, 2)), vel=rng.uniform(-1, 1, size=(5, 2)))
+    qp = ctrl.build_qp(Observation(0, 0.0, p, v, ref, tuple(obstacles)))
+    A = qp.A.toarray()
+    Ai = np.kron(m.A_axis, np.eye(2))
+    Bi = np.kron(m.B_axis, np.eye(2))
+    e = np.concatenate([p - ref.positions, v - ref.velocities * 0.5], axis=1)  # per-step v
+    u = rng.uniform(-10, 10, size=(5, 2))
+    w = 3.0
+    z = np.concatenate([u.ravel(), [w]])
+    # CLF: e'Ae + e'Bu <= w  <=>  row . z <= u_bound
+    lhs = sum(e[i] @ Ai @ e[i] + e[i] @ Bi @ u[i] for i in range(5))
+    assert np.isclose(A[0] @ z - qp.u[0], lhs - w)
+    # CBF: p'Ac p + p'Bc u_i - (r + 1)^2 >= 0
+    Ac = np.diag([1, 1, 0, 0]) @ Ai
+    Bc = np.kron([[1, 1], [0, 0]], np.eye(2)) @ Bi
+    for i in range(5):
+        for o, (cx, cy, r) in enumerate([(15, 15, 7), (30, 18, 8)]):
+            pc = np.concatenate([p[i], v[i]]) - [cx, cy, 0, 0]
+            val = pc @ Ac @ pc + pc @ Bc @ u[i] - (r + 1) ** 2
+            row = 1 + 10 + i * 2 + o
+            assert np.isclose(A[row] @ z - qp.l[row], val)
+    np.testing.assert_allclose(qp.P.diagonal(), [2.0] * 10 + [0.2])  # |u|^2 + 0.1 w^2
