@@ -84,6 +84,10 @@ class LqrController(Controller):
         self.K, self.P = dlqr(A, B, q * np.eye(A.shape[0]), r * np.eye(B.shape[1]))
         self.A, self.B = A, B
         self.dim = model.dim
+        # u = -Kp (p - p_ref) - Kv (v - v_ref): the two halves of K on x = [p; v], transposed
+        # once so a step is two small matrix products.
+        self.Kp_T = np.ascontiguousarray(self.K[:, :model.dim].T)
+        self.Kv_T = np.ascontiguousarray(self.K[:, model.dim:].T)
         # Thesis: the reference velocity is its per-step v (time-base mismatch reproduced).
         self.velocity_scale = setup.time_unit if self.params.thesis else 1.0
 
@@ -93,9 +97,8 @@ class LqrController(Controller):
     def __call__(self, obs: Observation) -> Command:
         t0 = time.perf_counter()
         ref = obs.reference
-        err = np.concatenate([obs.positions - ref.positions,
-                              obs.velocities - ref.velocities * self.velocity_scale], axis=1)
-        u = -err @ self.K.T  # (N, d): K acts on [p; v] stacked per agent
+        u = (ref.positions - obs.positions) @ self.Kp_T \
+            + (ref.velocities * self.velocity_scale - obs.velocities) @ self.Kv_T
         if self.params.feedforward and not self.params.thesis:
             u = u + ref.accelerations
         violation = 0.0

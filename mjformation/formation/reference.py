@@ -47,6 +47,17 @@ class StepSequence:
         self.start = np.asarray(start, float)
         self.c = np.vstack([self.start, self.start + np.cumsum(self.v, axis=0)])  # c at tau=0..S
 
+    def many(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised over tau (K,): (pos (K, d), dc/dtau (K, d), zeros (K, d))."""
+        s = len(self.v)
+        k = np.maximum(np.floor(tau + 1e-9).astype(int), 0)
+        inside = k < s
+        kk = np.minimum(k, s - 1)
+        base = np.where(inside[:, None], self.c[kk], self.c[s])
+        vel = np.where(inside[:, None], self.v[kk], self.v[-1])
+        frac = np.where(inside, tau - k, tau - s)[:, None]
+        return base + frac * vel, vel, np.zeros_like(vel)
+
     def __call__(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
         k = int(np.floor(tau + 1e-9))
         k = max(k, 0)
@@ -58,9 +69,17 @@ class StepSequence:
 
 @dataclass(frozen=True)
 class CentrePath:
-    """c(tau) -> (position (d,), dc/dtau (d,), d2c/dtau2 (d,))."""
+    """c(tau) -> (position (d,), dc/dtau (d,), d2c/dtau2 (d,)); ``many`` is the same over a
+    (K,) array of tau (optional; a loop over ``func`` otherwise)."""
 
     func: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
+    many: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+    def evaluate(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.many is not None:
+            return self.many(tau)
+        out = [self.func(float(t)) for t in tau]
+        return tuple(np.array([o[i] for o in out]) for i in range(3))
 
 
 def _vec(value: Any, dim: int, default: float = 0.0) -> np.ndarray:
@@ -111,7 +130,7 @@ def make_centre_path(kind: str, p: Mapping[str, Any], dim: int) -> CentrePath:
             pos, vel = seq(tau)
             return pos, vel, np.zeros(dim)
 
-        return CentrePath(step_func)
+        return CentrePath(step_func, seq.many)
     if kind == "waypoints":
         pts = np.asarray(p["points"], float)
         if p.get("loop"):
@@ -153,18 +172,18 @@ def make_centre_path(kind: str, p: Mapping[str, Any], dim: int) -> CentrePath:
     raise ValueError(f"unknown reference kind {kind!r}")
 
 
-def slot_shift_function(kind: str, p: Mapping[str, Any]) -> Callable[[float], int]:
-    """shift(tau): the slot index shift of the thesis' shifting wave (0 for other kinds)."""
+def slot_shift_function(kind: str, p: Mapping[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
+    """shift(tau (K,)) -> (K,) int: the thesis' shifting-wave slot shift (0 for other kinds)."""
     if kind != "shifting_wave":
-        return lambda tau: 0
+        return lambda tau: np.zeros(np.shape(tau), dtype=int)
     blocks = [(int(a), int(b), int(s)) for a, b, s in p["shift_blocks"]]
 
-    def shift(tau: float) -> int:
-        step = int(np.floor(tau + 1e-9)) + 1  # thesis step s = tau + 1
-        for a, b, s in blocks:
-            if a <= step <= b:
-                return s
-        return 0
+    def shift(tau: np.ndarray) -> np.ndarray:
+        step = np.floor(np.asarray(tau) + 1e-9).astype(int) + 1  # thesis step s = tau + 1
+        out = np.zeros(step.shape, dtype=int)
+        for a, b, s in reversed(blocks):  # first matching block wins
+            out = np.where((a <= step) & (step <= b), s, out)
+        return out
 
     return shift
 
@@ -207,37 +226,59 @@ class Reference:
 
     Args:
         path: the centre path c(tau); time_unit: seconds per unit of tau;
-        slot_offsets: (N, d) offsets of slot k from the centre; shift: tau -> slot shift;
-        perm: (N,) base assignment (agent i holds slot perm[i] when the shift is 0).
+        slot_offsets: (N, d) offsets of slot k from the centre; shift: tau (K,) -> slot shift
+        (K,); perm: (N,) base assignment (agent i holds slot perm[i] when the shift is 0).
+
+    ``at_step(k, dt)`` serves control steps from a table computed vectorised once (and grown
+    when a predictive controller previews past it), so the loop and the MPC preview cost an
+    index, not an evaluation.
     """
 
     def __init__(self, path: CentrePath, time_unit: float, slot_offsets: np.ndarray,
-                 shift: Callable[[float], int], perm: np.ndarray | None = None):
+                 shift: Callable[[np.ndarray], np.ndarray], perm: np.ndarray | None = None):
         self.path = path
         self.time_unit = float(time_unit)
         self.slot_offsets = np.asarray(slot_offsets, float)
         self.n = len(self.slot_offsets)
         self.shift = shift
         self.perm = np.arange(self.n) if perm is None else np.asarray(perm, int)
+        self._table_dt: float | None = None
+        self._table: list[RefSample] = []
 
     def agent_offsets(self, tau: float) -> np.ndarray:
         """(N, d) offset of the slot each agent holds at reference time tau."""
-        idx = self.perm[(np.arange(self.n) + self.shift(tau)) % self.n]
-        return self.slot_offsets[idx]
+        shift = int(self.shift(np.array([tau]))[0])
+        return self.slot_offsets[self.perm[(np.arange(self.n) + shift) % self.n]]
 
-    def sample(self, t: float) -> RefSample:
-        tau = t / self.time_unit
-        c, dc, ddc = self.path.func(tau)
-        offs = self.agent_offsets(tau)
+    def sample_many(self, times: np.ndarray) -> list[RefSample]:
+        """RefSamples at the times (K,) [s], computed vectorised."""
+        tau = np.asarray(times, float) / self.time_unit
+        c, dc, ddc = self.path.evaluate(tau)
+        shift = self.shift(tau)
+        idx = self.perm[(np.arange(self.n)[None, :] + shift[:, None]) % self.n]
+        offs = self.slot_offsets[idx]  # (K, N, d)
         vel_c = dc / self.time_unit
         acc_c = ddc / self.time_unit**2
-        return RefSample(positions=c[None, :] + offs,
-                         velocities=np.tile(vel_c, (self.n, 1)),
-                         accelerations=np.tile(acc_c, (self.n, 1)),
-                         centre=c, centre_velocity=vel_c, offsets=offs)
+        pos = c[:, None, :] + offs
+        shape = offs.shape
+        vel = np.broadcast_to(vel_c[:, None, :], shape)
+        acc = np.broadcast_to(acc_c[:, None, :], shape)
+        return [RefSample(positions=pos[k], velocities=vel[k], accelerations=acc[k],
+                          centre=c[k], centre_velocity=vel_c[k], offsets=offs[k])
+                for k in range(len(tau))]
+
+    def sample(self, t: float) -> RefSample:
+        return self.sample_many(np.array([t]))[0]
 
     def at_step(self, k: int, dt: float) -> RefSample:
-        return self.sample(k * dt)
+        """The reference at control step k (t = k dt), from the step table."""
+        if dt != self._table_dt:
+            self._table_dt, self._table = dt, []
+        if k >= len(self._table):
+            n = max(k + 1, 2 * len(self._table), 256)
+            start = len(self._table)
+            self._table += self.sample_many(np.arange(start, n) * dt)
+        return self._table[k]
 
 
 def make_reference(scenario, initial_positions: np.ndarray | None = None) -> Reference:

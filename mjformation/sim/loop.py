@@ -137,6 +137,7 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
 
         supervisor = build_supervisor(scenario, obstacles, dt)
 
+    wall0 = time.perf_counter()  # the run's wall time includes the controller's set-up
     ctrl.reset(setup)
     log = TrajectoryLogger(n_steps, model.n_agents, model.dim, dt, ctrl.command_kind)
     bar = None
@@ -146,7 +147,6 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
         bar = tqdm(total=n_steps, desc=f"{scenario.name} [{name}, {sim.plant}]", unit="step",
                    leave=False, dynamic_ncols=True)
     termination, message, error = "completed", "", None
-    wall0 = time.perf_counter()
     k = 0
     try:
         for k in range(n_steps + 1):
@@ -170,7 +170,7 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
             cmd = ctrl(obs)
             ctime = time.perf_counter() - c0
             u = np.asarray(cmd.u, float)
-            if u.shape != pos.shape or not np.all(np.isfinite(u)):
+            if u.shape != pos.shape or not np.isfinite(u.sum()):
                 cmd = _fallback_command(model, vel, ctrl.command_kind,
                                         f"controller returned an unusable command "
                                         f"(shape {u.shape}, finite={np.all(np.isfinite(u))})")

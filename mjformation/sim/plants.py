@@ -84,7 +84,8 @@ class LinearPlant(Plant):
             self.v = A[1, 0] * p + A[1, 1] * v + B[1, 0] * u
         if self.noise > 0:
             self.v = self.v + self.rng.uniform(-self.noise, self.noise, size=self.v.shape)
-        if not (np.all(np.isfinite(self.p)) and np.all(np.isfinite(self.v))):
+        # one reduction: a sum is finite iff every term is (NaN and inf propagate)
+        if not np.isfinite(self.p.sum() + self.v.sum()):
             bad = int(np.argmax(~np.isfinite(self.p).all(1) | ~np.isfinite(self.v).all(1)))
             raise PhysicsError("state became NaN/inf", step=k, agent=bad)
         return StepReport()
