@@ -9,15 +9,29 @@ the current hybrid mode; ``slot = centre + offset``, so A_ij = offset_j - offset
 
       I = int_0^T Phi dt  /  D,
       D = alpha (1/N) sum_{i=1..N} sum_{j=1..N} |X_ij(0) - A_ij(0)|^2
-          + beta (1/N) sum_i int_0^T |w_i(t)|^2 dt,
+          + beta (1/N) sum_i ||w_i||_2^2,        ||w_i||_2^2 = int_0^T |w_i(t)|^2 dt,
 
-  where w_i is the obstacle-avoiding function *before* the weight C_i. The OCR of (13) shows
-  "(1/N) sum_i sum_j" on the initial-error term (all ordered pairs, = 2 Phi(X(0))) and an
-  illegible coefficient on the disturbance term; the proof's completing-the-square step shows
-  a "/N" on the w-term, so both carry 1/N here. alpha [s] and beta [s^2] make the units
-  agree: int Phi dt is in [units^2 s], the initial term in [units^2], w (a velocity, C = 1)
-  in [units/s] so int |w|^2 dt is in [units^2/s]. Both default to 1 (see docs/hinf.md).
-  DF2 holds with attenuation gamma when I < gamma.
+  ||.||_2 being the L2[0, inf) norm over time of the paper's "w_i in L2[0, inf)" (the run
+  length T stands for inf). Which signal is w_i (``disturbance``):
+
+  - ``exogenous`` (default): the obstacles' field per unit coefficient, without the cut-off,
+    along the agents' path: w_i = sum_l hat_w_il with hat_w_il = (x_i - s_l)/|x_i - s_l|^3
+    (eq. 25 with rho_il = 1 units^3/s for every l; for bulky obstacles the surface integral
+    (26) of that unit charge), evaluated at the positions the run visited. Eq. (25) reads w_i = sum_l rho_il hat_w_il, and (24) makes rho_il (rho
+    inside delta, 0 outside) the *coefficient*: rho and delta are the reaction (Remark III.2:
+    "intensity and range of reaction"), C_i rho_il the input weight, hat_w the disturbance;
+  - ``applied``: the obstacle-avoiding function as the controller applied it (before C),
+    w_i = sum_l rho_il hat_w_il. Then I is the ratio of output to input energy of the closed
+    loop, homogeneous of degree 0 in rho for a linear(ised) loop: it cannot grow with rho
+    except through how rho changes the path.
+
+  The OCR of (13) shows "(1/N) sum_i sum_j" on the initial-error term (all ordered pairs,
+  = 2 Phi(X(0))) and an illegible coefficient on the disturbance term; the proof's
+  completing-the-square step shows a "/N" on the w-term, so both carry 1/N here. alpha [s] and
+  beta [s^2] make the units agree: int Phi dt is in [units^2 s], the initial term in [units^2],
+  w and hat_w (a velocity for C = 1 and the unit charge) in [units/s], so int |w|^2 dt is in
+  [units^2/s]. Both default to 1 (see docs/hinf.md). DF2 holds with attenuation gamma when
+  I < gamma.
 * DF1 (no obstacles): the formation is asymptotically stable, X_ij -> A_ij; checked on a
   finite run as Phi(T) <= tol Phi(0) and Phi staying below tol Phi(0) after a settling time.
 
@@ -131,15 +145,24 @@ def df1_check(t: np.ndarray, phi_series: np.ndarray, tol: float = 0.01) -> dict[
             "settling_time": settle, "tol": tol}
 
 
+DISTURBANCES = ("exogenous", "applied")
+
+
 def hinf_metrics(trajectory: Any, stats: Mapping[str, Any] | None = None, *,
-                 alpha: float = 1.0, beta: float = 1.0, df1_tol: float = 0.01
-                 ) -> dict[str, Any]:
-    """The paper's metrics of a run, as a ``{"hinf": {...}}`` dict for metrics.json.
+                 alpha: float = 1.0, beta: float = 1.0, df1_tol: float = 0.01,
+                 disturbance: str = "exogenous") -> dict[str, Any]:
+    """The paper's metrics of a run, as ``{"hinf": {...}, "hinf_index": I, "rho_min": ...}``
+    for metrics.json (the two top-level keys are the columns campaign tables and sweeps read).
 
     trajectory: a :class:`~mjformation.sim.log.Trajectory` (t, positions, ref_positions,
-    active, dt); stats: the controller's :meth:`HinfController.stats` (w_sq, rho_min, ...), or
-    None (then the disturbance term is 0 and rho_min absent).
+    active, dt); stats: the controller's :meth:`HinfController.stats` plus, for the exogenous
+    reading, ``w_unit_sq`` (T,) = sum_i |hat_w_i|^2 per step; None: no obstacles (the
+    disturbance terms are 0). ``disturbance`` picks the reading of w in (13) that ``index``
+    reports (``exogenous`` or ``applied``, see the module docstring); both are returned as
+    ``index_exogenous`` and ``index_applied`` with their terms.
     """
+    if disturbance not in DISTURBANCES:
+        raise ValueError(f"disturbance must be one of {DISTURBANCES}, got {disturbance!r}")
     t = np.asarray(trajectory.t, float)
     pos = np.asarray(trajectory.positions, float)
     ref = np.asarray(trajectory.ref_positions, float)
@@ -147,13 +170,32 @@ def hinf_metrics(trajectory: Any, stats: Mapping[str, Any] | None = None, *,
     n = pos.shape[1]
     ph = disagreement(pos, ref, active)
     e = formation_error(pos, ref, active)
-    w_sq = None
-    if stats is not None and stats.get("w_sq") is not None:
-        w_sq = np.asarray(stats["w_sq"], float)[: max(len(t) - 1, 0)]
-    idx = hinf_index(t, ph, w_sq, float(trajectory.dt), n, alpha, beta)
+    dt = float(trajectory.dt)
+
+    def series(key: str) -> np.ndarray | None:
+        if stats is None or stats.get(key) is None:
+            return None
+        return np.asarray(stats[key], float)[: max(len(t) - 1, 0)]
+
+    applied = hinf_index(t, ph, series("w_sq"), dt, n, alpha, beta)
+    exo = hinf_index(t, ph, series("w_unit_sq"), dt, n, alpha, beta)
+    if stats is not None and stats.get("w_sq") is not None and stats.get("w_unit_sq") is None \
+            and np.any(series("w_sq")):
+        exo = {k: float("nan") for k in exo}  # obstacles were felt but the unit field is missing
+    chosen = exo if disturbance == "exogenous" else applied
     out: dict[str, Any] = {
-        "index": _json(idx["index"]),
-        "index_terms": {k: _json(v) for k, v in idx.items() if k != "index"},
+        "index": _json(chosen["index"]),
+        "index_reading": disturbance,
+        "index_exogenous": _json(exo["index"]),
+        "index_applied": _json(applied["index"]),
+        "index_terms": {
+            "phi_integral": _json(applied["phi_integral"]),
+            "initial_term": _json(applied["initial_term"]),
+            "w_energy": _json(applied["w_energy"]),
+            "w_unit_energy": _json(exo["w_energy"]),
+            "disturbance_term": _json(chosen["disturbance_term"]),
+            "denominator": _json(chosen["denominator"]),
+        },
         "index_weights": {"alpha_s": alpha, "beta_s2": beta},
         "disagreement": {"initial": float(ph[0]), "final": float(ph[-1]),
                          "max": float(ph.max())},
@@ -165,7 +207,10 @@ def hinf_metrics(trajectory: Any, stats: Mapping[str, Any] | None = None, *,
         for k in ("rho_min", "rho_min_last", "phi_max", "w_max", "saturated_steps"):
             if k in stats:
                 out[k] = _json(stats[k])
-    return {"hinf": out}
+    top: dict[str, Any] = {"hinf": out, "hinf_index": out["index"]}
+    if out.get("rho_min") is not None:
+        top["rho_min"] = out["rho_min"]
+    return top
 
 
 def _json(v: Any) -> Any:

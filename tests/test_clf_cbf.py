@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from mjformation.controllers import make_controller
-from mjformation.controllers.base import ControlSetup, Observation, ParamError, RefSample
+from mjformation.controllers.base import (
+    AgentModel,
+    ControlSetup,
+    Observation,
+    ParamError,
+    RefSample,
+)
 from mjformation.controllers.clf_cbf import (
     ClfCbfController,
     ClfCbfLayout,
@@ -15,11 +21,10 @@ from mjformation.controllers.clf_cbf import (
     build_clf_cbf_qp,
 )
 from mjformation.controllers.clf_cbf_thesis import ClfCbfThesisController
-from mjformation.controllers.qp_barriers import ObstacleTable, PairPattern
+from mjformation.controllers.qp_barriers import ObstacleTable, PairPattern, nearest_slots
 from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, row_violation
 from mjformation.dynamics import double_integrator_axis
-from mjformation.controllers.base import AgentModel
-from mjformation.geometry import Box, Cylinder, Sphere
+from mjformation.geometry import Box, Sphere
 from mjformation.scenario.load import load_scenario_dict
 from mjformation.sim.loop import run
 
@@ -136,17 +141,19 @@ def test_cbf_rows_are_conservative_linearisations():
     gam = lay.gamma
     rng = np.random.default_rng(1)
     K = lay.K
-    for trial in range(5):
+    for _ in range(5):
         u = rng.uniform(-m.max_input, m.max_input, size=(3, 2))
         z = np.concatenate([u.ravel(), [0.0]])
         az = A @ z
         pn, vn = exact_next(m, p, v, u)
+        slots = nearest_slots(p, lay.table, K, lay.range_obstacle)
         for i in range(3):
-            for k, ob in enumerate(obstacles[:K]):
+            for k in range(K):
                 row = lay.row_obs + i * K + k
-                # which obstacle fills slot k of agent i: recompute like the layout does
-                slot_ob = sorted(obstacles, key=lambda o: np.linalg.norm(p[i] - o.center)
-                                 - o.bounding_radius - o.margin)[k]
+                if slots[i, k] < 0:
+                    assert qp.l[row] == -np.inf
+                    continue
+                slot_ob = obstacles[slots[i, k]]
                 infl = slot_ob.margin + m.radius + prm.backoff
                 n, b = slot_ob.halfspace(p[i:i + 1], inflate=infl)
                 h_now = slot_ob.signed_distance(p[i:i + 1])[0] - infl
@@ -158,7 +165,7 @@ def test_cbf_rows_are_conservative_linearisations():
                 true_next = slot_ob.signed_distance(pn[i:i + 1])[0] - infl
                 assert true_next >= lin_next - 1e-9
         # pair rows: n'(p_i+ - p_j+) - c versus |p_i+ - p_j+| - c
-        for mm, (i, j) in enumerate(zip(lay.pairs.I, lay.pairs.J)):
+        for mm, (i, j) in enumerate(zip(lay.pairs.I, lay.pairs.J, strict=True)):
             row = lay.row_pair + mm
             c = 2 * m.radius + prm.agent_margin + prm.backoff
             nij = (p[i] - p[j]) / np.linalg.norm(p[i] - p[j])
@@ -362,7 +369,6 @@ def test_thesis_clf_wave_rows_of_the_table():
 
 def test_thesis_rows_are_the_written_formulas():
     sc = thesis_scene("wave", [(15, 15, 7), (30, 18, 8)], steps=5)
-    from mjformation.controllers.base import AgentModel as _AM  # noqa: F401
     from mjformation.dynamics import agent_model
     from mjformation.geometry import obstacles_from_configs
 

@@ -183,7 +183,8 @@ def test_params_are_validated():
     with pytest.raises(ParamError) as exc:
         HinfController({"coupling": {"kind": "ring", "wieght": 1}})
     assert exc.value.field == "coupling" and "wieght" in str(exc.value)
-    for bad in ({"drift": "wind"}, {"delta": 0.0}, {"rho": -1.0}, {"formation_pairs": "x"}):
+    for bad in ({"drift": "wind"}, {"delta": 0.0}, {"rho": -1.0}, {"formation_pairs": "x"},
+                {"index_disturbance": "unit"}):
         with pytest.raises(ParamError):
             HinfController(bad)
     HinfController({})  # the paper's values are fine
@@ -253,6 +254,40 @@ def test_point_obstacle_keeps_the_agent_away():
         closest = min(closest, float(np.linalg.norm(x[0] - pt.center)))
     assert 0.1 < closest < 1.0
     assert c.stats()["w_max"] > 1.0
+
+
+def test_unit_field_of_the_index_is_the_applied_field_per_unit_charge():
+    """hat_w of the exogenous reading of (13): rho = 1 and no cut-off. With every agent within
+    delta of a point obstacle the applied w is rho hat_w, so w_sq = rho^2 hat_w_sq per step;
+    beyond delta w is 0 but hat_w is not. The batched / adaptive evaluation after the run
+    equals the per-step field."""
+    from mjformation.geometry import obstacles_from_configs
+    from mjformation.scenario.schema import ObstacleConfig
+
+    pt = PointObstacle("p", [2.0, 0.3])
+    rho, steps, dt = 0.4, 600, 0.002
+    c = _controller({"rho": rho, "delta": 50.0}, 4, obstacles=[pt], dt=dt, steps=steps)
+    ref = _ref(DIAMOND, velocity=[0.5, 0.0])
+    xs = _euler(c, DIAMOND, ref, dt, steps, obstacles=[pt])
+    unit = c.unit_field_sq(xs)
+    np.testing.assert_allclose(c.stats()["w_sq"], rho**2 * unit, rtol=1e-12)
+    d = xs[:-1] - pt.center
+    hat = (d / np.linalg.norm(d, axis=-1, keepdims=True) ** 3)
+    np.testing.assert_allclose(unit, (hat**2).sum((1, 2)), rtol=1e-12)
+    near = _controller({"rho": rho, "delta": 0.5}, 4, obstacles=[pt], dt=dt, steps=steps)
+    _euler(near, DIAMOND, ref, dt, steps, obstacles=[pt])
+    assert near.stats()["w_sq"].max() == 0.0 and near.unit_field_sq(xs).min() > 0.0
+    # a bulky obstacle (2,000 boundary charges): the adaptive evaluation (every 8th step,
+    # refined where the midpoint test fails) matches every step
+    box = obstacles_from_configs([ObstacleConfig(kind="box", name="b", center=(3.0, 1.4),
+                                                 half_sizes=(1.0, 0.3))], 2)
+    cb = _controller({"rho": rho, "delta": 3.0, "boundary_points": 2000}, 4, obstacles=box,
+                     dt=dt, steps=steps)
+    xb = _euler(cb, DIAMOND, ref, dt, steps, obstacles=box)
+    exact = cb.unit_field_sq(xb, exact_pairs=10**12)
+    fast = cb.unit_field_sq(xb, exact_pairs=0)
+    np.testing.assert_allclose(fast, exact, rtol=5e-3)
+    assert abs(fast.sum() - exact.sum()) < 1e-4 * exact.sum()
 
 
 def test_large_swarm_with_communication_range():
@@ -361,8 +396,21 @@ def test_disagreement_formation_error_and_index():
     from types import SimpleNamespace
 
     traj = SimpleNamespace(t=t, positions=pos, ref_positions=ref, active=None, dt=0.5)
-    m = hinf_metrics(traj, {"w_sq": w_sq, "rho_min": 0.5}, alpha=1.0, beta=3.0)["hinf"]
+    w_unit = np.full(T - 1, 5.0)
+    top = hinf_metrics(traj, {"w_sq": w_sq, "w_unit_sq": w_unit, "rho_min": 0.5}, alpha=1.0,
+                       beta=3.0, disturbance="applied")
+    m = top["hinf"]
     assert m["index"] == pytest.approx(idx["index"]) and m["rho_min"] == 0.5
+    assert top["hinf_index"] == m["index"] and top["rho_min"] == 0.5  # the table columns
+    exo = hinf_index(t, ph, w_unit, 0.5, n, alpha=1.0, beta=3.0)
+    assert m["index_applied"] == pytest.approx(idx["index"])
+    assert m["index_exogenous"] == pytest.approx(exo["index"])
+    assert m["index_terms"]["w_unit_energy"] == pytest.approx(5.0 * 0.5 * (T - 1))
+    m2 = hinf_metrics(traj, {"w_sq": w_sq, "w_unit_sq": w_unit}, beta=3.0)["hinf"]
+    assert m2["index_reading"] == "exogenous" and m2["index"] == pytest.approx(exo["index"])
+    assert m2["index_terms"]["denominator"] == pytest.approx(exo["denominator"])
+    with pytest.raises(ValueError):
+        hinf_metrics(traj, None, disturbance="unit")
     assert m["disagreement"]["initial"] == pytest.approx(ph[0])
     assert m["paper_formation_error"]["final"] == pytest.approx(e[-1])
     d = df1_check(t, np.array([1.0, 0.5, 0.02, 0.005, 0.002, 0.001]), tol=0.01)

@@ -15,6 +15,10 @@ What is checked, per controller and step k:
   obstacle and agent pair. We assert that; ``relaxed`` steps carry no promise and are
   counted (they must be reported with their slack) and asserted rare.
 * every step is ``solved``, ``relaxed`` (slack recorded) or ``fallback`` (flag recorded).
+
+Cost: about 20 s for the 200 clf_cbf scenes and 40 s for the 200 MPC scenes (horizon 5, to
+keep it affordable; the formulation does not depend on h) on one core; the fast suite runs
+all clf_cbf scenes and every 4th MPC scene, ``make test-slow`` the other MPC scenes.
 """
 
 from __future__ import annotations
@@ -158,8 +162,10 @@ def test_clf_cbf_never_penetrates(chunk):
     assert not bad, bad
 
 
-@pytest.mark.parametrize("chunk", range(4))
+@pytest.mark.parametrize("chunk", [0] + [pytest.param(c, marks=pytest.mark.slow)
+                                         for c in (1, 2, 3)])
 def test_mpc_safe_after_solved_steps(chunk):
+    """A quarter of the scenes (every 4th) in the fast suite, all 200 with ``-m slow``."""
     bad, relaxed_steps, total = [], 0, 0
     for seed in range(chunk, N_SCENES, 4):
         sc = _scenario(seed)

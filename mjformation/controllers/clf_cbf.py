@@ -38,10 +38,13 @@ j dt v_o). R1 is the safety condition: R1 at every step gives h(p_k) >= (1-gamma
 at the samples, on the exact model, for convex obstacles. R2 looks one step further, so the
 agent starts braking while R1 can still be met with bounded input (G2 ~ 3 G1: R2 has three
 times R1's authority); without it R1 becomes infeasible when an agent arrives fast.
-Obstacles: every agent keeps its ``max_obstacles_per_agent`` nearest obstacles within
-``sensing_range`` (broad phase by bounding radius) in fixed row slots; pairs within
-``sensing_range`` get rows (a fixed :class:`PairPattern`). Rows of empty slots or distant
-pairs have infinite bounds, so the pattern never changes and OSQP is set up once.
+Obstacles: every agent keeps its ``max_obstacles_per_agent`` nearest obstacles within range
+(broad phase by bounding radius) in fixed row slots; pairs within range get rows (a fixed
+:class:`PairPattern`). Rows of empty slots or distant pairs have infinite bounds, so the
+pattern never changes and OSQP is set up once. The range is ``sensing_range``, but at least
+dt w_max / gamma (w_max = sqrt(d) v_max plus the obstacle's speed, twice sqrt(d) v_max for a
+pair): R1 must already hold when a barrier enters the QP at the fastest possible approach
+(dt w - gamma h <= 0 there), else it arrives infeasible.
 
 **Box.** |u| <= u_max and |v+| <= v_max give u in [lo, hi] per component, both clipped into
 [-u_max, u_max] (an agent above the velocity bound brakes at full input instead of making the
@@ -51,11 +54,16 @@ QP infeasible).
 primal infeasible or untrusted):
   0. all rows hard;                                                  status ``solved``
   1. one slack sigma_p >= 0 per pair in its R1/R2 rows, cost rho_p sigma + sigma^2;  ``relaxed``
-  2. slacks on obstacle slots too, cost rho_o sigma + sigma^2, rho_o >> rho_p;      ``relaxed``
+  2. slacks on obstacle slots too, cost rho_o sigma + sigma^2, rho_o > rho_p;       ``relaxed``
   3. braking fallback u = clip(-(a10 p + a11 v) / b1) (= -v/dt), ``fallback``.
+rho_p = 100 and rho_o = 1000 are moderate on purpose: OSQP scales the cost by its largest
+|q|, and a 1e5 linear weight turns the QP into an LP for ADMM (thousands of iterations).
+A later stage whose input meets every stage-0 row anyway (stage 0 stopped at its iteration
+cap, the slacks stayed at the solver residual) is reported ``solved``.
 SolveInfo: slack = largest safety slack (0 when hard; the CLF slack is in ``message``),
 violation = worst violation of the stage-0 (hard) rows by the returned [u, s] computed from
-the matrices, not taken from the solver.
+the matrices (COO sums), not taken from the solver. OSQP runs two-phase (``coarse_eps`` =
+1e-3 then polish, else continue to ``eps`` = 1e-5, see :mod:`qp_osqp`).
 """
 
 from __future__ import annotations
@@ -89,7 +97,7 @@ from mjformation.controllers.qp_barriers import (
     slot_halfspaces,
     unit_pairs,
 )
-from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings, row_violation
+from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings
 
 INF = np.inf
 OBJECTIVES = ("nominal", "min_norm")
@@ -111,7 +119,8 @@ class ClfCbfParams:
     every barrier (absorbs the QP tolerance); all_pairs_max_agents: up to this many agents
     every pair owns rows (pattern fixed for the run), above it the pattern holds the pairs
     within 2 sensing_range and is rebuilt when a pair it lacks comes within range;
-    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap.
+    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap; coarse_eps: tolerance of the
+    first, polished ADMM pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`.
     """
 
     objective: str = "nominal"
@@ -132,6 +141,7 @@ class ClfCbfParams:
     all_pairs_max_agents: int = 20
     eps: float = 1e-5
     max_iter: int = 4000
+    coarse_eps: float = 1e-3
 
 
 def check_positive(params: Any, *names: str, allow_zero: bool = False) -> None:
@@ -162,6 +172,7 @@ class StepValues:
     u: np.ndarray
     u_nom: np.ndarray  # (N, d)
     clf_scale: float
+    coo: np.ndarray | None = None  # the A values in COO order (for the violation check)
 
 
 class ClfCbfLayout:
@@ -191,6 +202,9 @@ class ClfCbfLayout:
         self.G2 = a00 * b0 + a01 * b1 + b0
         self.f2p = a00 * a00 + a01 * a10  # p_{k+2} = f2p p + f2v v + G2 u (input held)
         self.f2v = a00 * a01 + a01 * a11
+        # rows of [p, v] -> [p_k, p_{k+1}, p_{k+2}] at zero input
+        self.free_map = np.array([[1.0, 0.0], [a00, a01], [self.f2p, self.f2v]])
+        self.moving = bool(np.any(table.velocities))
         self.c_pair = 2.0 * model.radius + params.agent_margin + params.backoff
         # A barrier must act from the distance at which the input bound can still stop the
         # fastest approach (R1 feasible on entry: dt w - gamma h <= 0): h >= dt w_max / gamma,
@@ -205,6 +219,8 @@ class ClfCbfLayout:
         R = np.array([[params.r_input]])
         K, P = dlqr(model.A_axis, model.B_axis, Q, R)
         self.K_axis, self.P_axis = K[0], P
+        self.M_cl = model.A_axis - model.B_axis @ K  # closed-loop error map per axis
+        self.two_Bt = 2.0 * model.B_axis[:, 0]
         L = np.linalg.cholesky(P)
         Li = np.linalg.inv(L)
         alpha_lqr = float(np.linalg.eigvalsh(Li @ (Q + K.T @ R @ K) @ Li.T).min())
@@ -216,7 +232,6 @@ class ClfCbfLayout:
     # ------------------------------------------------------------------ pattern
     def _build_pattern(self) -> None:
         N, d, nu, K, M, o = self.N, self.d, self.nu, self.K, self.M, self.orders
-        s_col = nu
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
         # CLF row: all u columns and s
@@ -244,6 +259,7 @@ class ClfCbfLayout:
         self.n0 = nu + 1
         coo_r = np.concatenate(rows)
         coo_c = np.concatenate(cols)
+        self.coo_r, self.coo_c = coo_r, coo_c
         self.A0, self.perm0 = csc_with_map(coo_r, coo_c, (self.m0, self.n0))
         self.nnz0 = len(coo_r)
         # stage 1 / 2: slack columns in their rows, plus sigma >= 0 rows
@@ -299,7 +315,7 @@ class ClfCbfLayout:
             Ax[self.nnz0:] = self.stage_tail[stage]
             self.stage_buf.append((q, l, u, Ax))
 
-    def stage_data(self, stage: int, vals: "StepValues"
+    def stage_data(self, stage: int, vals: StepValues
                    ) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(P, q, l, u, Ax) of ``stage`` for this step's stage-0 values."""
         if stage == 0:
@@ -313,99 +329,91 @@ class ClfCbfLayout:
 
     # ------------------------------------------------------------------ values
     def values(self, p: np.ndarray, v: np.ndarray, ref: RefSample, ref_velocity: np.ndarray,
-               ) -> "StepValues":
-        """Stage-0 values for positions p, velocities v (N, d) and the reference."""
+               ) -> StepValues:
+        """Stage-0 values for positions p, velocities v (N, d) and the reference.
+
+        Per-axis algebra is done on stacked (2, N d) arrays with the 2x2 matrices, so the
+        step costs a fixed, small number of numpy calls whatever N is.
+        """
         prm = self.params
-        a00, a01, a10, a11, b0, b1 = self.a00, self.a01, self.a10, self.a11, self.b0, self.b1
-        mdl = self.model
         N, d, K, M, nu = self.N, self.d, self.K, self.M, self.nu
-        gam = self.gamma
+        gam1 = 1.0 - self.gamma
         coo = np.empty(self.nnz0)
         l = np.empty(self.m0)
         u = np.empty(self.m0)
-        # --- CLF (row 0, COO [0, nu + 1))
-        ep = p - ref.positions
-        ev = v - ref_velocity
-        kp, kv = self.K_axis
-        ut_nom = -(kp * ep + kv * ev)
-        u_nom = ref.accelerations + ut_nom
-        P00, P01, P11 = self.P_axis[0, 0], self.P_axis[0, 1], self.P_axis[1, 1]
-        V = float(np.sum(ep * (P00 * ep + 2.0 * P01 * ev) + P11 * ev * ev))
-        epn = a00 * ep + a01 * ev + b0 * ut_nom
-        evn = a10 * ep + a11 * ev + b1 * ut_nom
-        wp = P00 * epn + P01 * evn
-        wv = P01 * epn + P11 * evn
-        V_nom = float(np.sum(epn * wp + evn * wv))
-        g = (2.0 * b0) * wp + (2.0 * b1) * wv
+        # --- CLF (row 0, COO [0, nu + 1)): E = [e_p; e_v] per axis, (2, N d)
+        E = np.empty((2, nu))
+        np.subtract(p.ravel(), ref.positions.ravel(), out=E[0])
+        np.subtract(v.ravel(), ref_velocity.ravel(), out=E[1])
+        u_nom = ref.accelerations.ravel() - self.K_axis @ E
+        V = float(np.vdot(E, self.P_axis @ E))
+        En = self.M_cl @ E  # (A - B K) E: the error after the nominal input
+        PEn = self.P_axis @ En
+        V_nom = float(np.vdot(En, PEn))
+        g = self.two_Bt @ PEn  # (nu,) = 2 B' P (A - B K) e, gradient of V(e+) at u_nom
         nu_s = max(V, 1.0)
-        coo[:nu] = g.ravel()
-        coo[:nu] /= nu_s
+        np.divide(g, nu_s, out=coo[:nu])
         coo[nu] = -1.0
         l[0] = -INF
-        u[0] = ((1.0 - self.alpha) * V - V_nom + float(np.sum(g * u_nom))) / nu_s
+        u[0] = ((1.0 - self.alpha) * V - V_nom + float(g @ u_nom)) / nu_s
         # --- box (rows 1..nu): input and next-step velocity
-        umax, vmax = mdl.max_input, mdl.max_velocity
-        vfree = a10 * p + a11 * v
-        np.clip((-vmax - vfree) / b1, -umax, umax, out=l[1: nu + 1].reshape(N, d))
-        np.clip((vmax - vfree) / b1, -umax, umax, out=u[1: nu + 1].reshape(N, d))
+        umax, vmax, b1 = self.model.max_input, self.model.max_velocity, self.b1
+        vfree = (self.a10 * p + self.a11 * v).ravel()
+        np.clip((-vmax - vfree) / b1, -umax, umax, out=l[1: nu + 1])
+        np.clip((vmax - vfree) / b1, -umax, umax, out=u[1: nu + 1])
         coo[nu + 1: 2 * nu + 1] = 1.0
         c = 2 * nu + 1
         r = nu + 1
-        # --- free predictions
-        F1 = a00 * p + a01 * v
-        F2 = self.f2p * p + self.f2v * v
-        c1, c2 = self.G1, self.G2 - (1.0 - gam) * self.G1
+        # --- positions now and free predictions: Q[s] = p_{k+s} at u = 0, (3, N, d)
+        Q = np.tensordot(self.free_map, np.stack((p, v)), axes=1)
+        c1, c2 = self.G1, self.G2 - gam1 * self.G1
         # --- obstacle slots
         if K > 0:
             nk = N * K
             slots = nearest_slots(p, self.table, K, self.range_obstacle)
             n, b = slot_halfspaces(p, slots, self.table)
             active = slots >= 0
-            h0 = np.einsum("nkd,nd->nk", n, p) - b
-            h1 = np.einsum("nkd,nd->nk", n, F1) - b
-            if np.any(self.table.velocities):
-                vo = self.table.velocities[np.maximum(slots, 0)] * active[..., None]
-                nvo = np.einsum("nkd,nkd->nk", n, vo) * mdl.dt
-            else:
-                nvo = 0.0
-            h1 = h1 - nvo
+            H = np.einsum("nkd,snd->snk", n, Q) - b  # h at p, p1_free, p2_free
+            if self.moving:
+                vo = self.table.velocities[np.maximum(slots, 0)]
+                nvo = np.einsum("nkd,nkd->nk", n, vo) * self.model.dt
+                H[1] -= nvo
+                H[2] -= 2.0 * nvo
             coo[c: c + nk * d] = (c1 * n).ravel()
-            l[r: r + nk] = np.where(active, (1.0 - gam) * h0 - h1, -INF).ravel()
+            l[r: r + nk] = np.where(active, gam1 * H[0] - H[1], -INF).ravel()
             u[r: r + nk] = INF
             c += nk * d
             r += nk
             if self.orders == 2:
-                h2 = np.einsum("nkd,nd->nk", n, F2) - b - 2.0 * nvo
                 coo[c: c + nk * d] = (c2 * n).ravel()
-                l[r: r + nk] = np.where(active, (1.0 - gam) * h1 - h2, -INF).ravel()
+                l[r: r + nk] = np.where(active, gam1 * H[1] - H[2], -INF).ravel()
                 u[r: r + nk] = INF
                 c += nk * d
                 r += nk
         # --- pairs
         if M > 0:
             I, J = self.pairs.I, self.pairs.J
-            n, dist = unit_pairs(p[I] - p[J])
-            cp = self.c_pair
-            h0 = dist - cp
-            h1 = np.einsum("md,md->m", n, F1[I] - F1[J]) - cp
-            active = h0 <= self.range_pair
+            Qd = Q[:, I] - Q[:, J]  # (3, M, d)
+            n, dist = unit_pairs(Qd[0])
+            H = np.einsum("md,smd->sm", n, Qd) - self.c_pair
+            active = H[0] <= self.range_pair
             coef = np.concatenate([n, -n], axis=1)
             coo[c: c + 2 * M * d] = (c1 * coef).ravel()
-            l[r: r + M] = np.where(active, (1.0 - gam) * h0 - h1, -INF)
+            l[r: r + M] = np.where(active, gam1 * H[0] - H[1], -INF)
             u[r: r + M] = INF
             c += 2 * M * d
             r += M
             if self.orders == 2:
-                h2 = np.einsum("md,md->m", n, F2[I] - F2[J]) - cp
                 coo[c: c + 2 * M * d] = (c2 * coef).ravel()
-                l[r: r + M] = np.where(active, (1.0 - gam) * h1 - h2, -INF)
+                l[r: r + M] = np.where(active, gam1 * H[1] - H[2], -INF)
                 u[r: r + M] = INF
         q = np.zeros(self.n0)
         if prm.objective == "nominal":
-            q[:nu] = -2.0 * u_nom.ravel()
-        return StepValues(q=q, Ax=coo[self.perm0], l=l, u=u, u_nom=u_nom, clf_scale=nu_s)
+            np.multiply(u_nom, -2.0, out=q[:nu])
+        return StepValues(q=q, Ax=coo[self.perm0], l=l, u=u, u_nom=u_nom.reshape(N, d),
+                          clf_scale=nu_s, coo=coo)
 
-    def matrices(self, vals: "StepValues", stage: int = 0) -> QpMatrices:
+    def matrices(self, vals: StepValues, stage: int = 0) -> QpMatrices:
         """The full sparse QP of ``stage`` for these values (for tests and the bench)."""
         P, q, l, u, Ax = self.stage_data(stage, vals)
         A = self.stage_A[stage].copy()
@@ -459,7 +467,8 @@ class ClfCbfController(Controller):
             raise ParamError("objective", f"must be one of {OBJECTIVES}, got {p.objective!r}")
         check_positive(p, "q_position", "r_input", "clf_slack_weight", "cbf_rate",
                        "sensing_range", "pair_slack_weight", "obstacle_slack_weight", "eps")
-        check_positive(p, "q_velocity", "agent_margin", "backoff", allow_zero=True)
+        check_positive(p, "q_velocity", "agent_margin", "backoff", "coarse_eps",
+                       allow_zero=True)
         if not 0.0 < p.clf_decay <= 1.0:
             raise ParamError("clf_decay", f"must be in (0, 1], got {p.clf_decay!r}")
         if p.max_obstacles_per_agent < 0:
@@ -504,7 +513,8 @@ class ClfCbfController(Controller):
         if qp is None:
             A = lay.stage_A[stage].copy()
             A.data = Ax.copy()
-            qp = OsqpQp(P, q, A, l, u, self.settings)
+            ce = self.params.coarse_eps
+            qp = OsqpQp(P, q, A, l, u, self.settings, coarse_eps=ce if ce > 0 else None)
             self.qps[stage] = qp
         else:
             qp.update(q=q, l=l, u=u, Ax=Ax)
@@ -553,11 +563,10 @@ class ClfCbfController(Controller):
 
     def _hard_violation(self, vals: StepValues, z0: np.ndarray) -> float:
         """Worst violation of the hard rows (all but the soft CLF row 0) by z0 = [u, s],
-        recomputed from the stage-0 matrix with this step's values."""
+        recomputed from this step's matrix values (COO sums: A z0 row by row)."""
         lay = self.layout
         assert lay is not None
-        lay.A0.data[:] = vals.Ax
-        az = lay.A0 @ z0
+        az = np.bincount(lay.coo_r, weights=vals.coo * z0[lay.coo_c], minlength=lay.m0)
         return float(max(0.0, np.max(vals.l[1:] - az[1:]), np.max(az[1:] - vals.u[1:])))
 
     def _command(self, vals: StepValues, x: np.ndarray, stage: int, iters: int,

@@ -25,8 +25,8 @@ status ``relaxed``); if that fails too, the braking fallback u = clip(-v / dt) (
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import scipy.sparse as sp

@@ -61,6 +61,7 @@ from mjformation.controllers.potentials import (
     phi,
 )
 from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_graph_spec, make_graph
+from mjformation.hinf_index import DISTURBANCES
 
 DRIFTS = ("reference", "paper", "none")
 _ANALYTIC_INFO = SolveInfo(status=ANALYTIC)  # frozen: one instance serves every step
@@ -85,7 +86,10 @@ class HinfParams:
     (kernel distance |x - beta| - (radius + margin)), so bodies, not centres, keep off them;
     dismissed: ``follow`` | ``stop``; check_sampling: refuse a control period for which the
     sampled loop is unstable; index_initial_weight alpha [s], index_disturbance_weight beta
-    [s^2]: the denominator weights of the H-infinity index (13) (see mjformation.hinf_index).
+    [s^2]: the denominator weights of the H-infinity index (13); index_disturbance: which
+    signal is w in (13), ``exogenous`` (the obstacles' unit-charge field without the cut-off,
+    rho and delta being the reaction) or ``applied`` (w as applied); see
+    :mod:`mjformation.hinf_index`.
     """
 
     S_a: float = 8.1
@@ -114,6 +118,7 @@ class HinfParams:
     check_sampling: bool = True
     index_initial_weight: float = 1.0
     index_disturbance_weight: float = 1.0
+    index_disturbance: str = "exogenous"
 
     @property
     def phi_params(self) -> PhiParams:
@@ -174,6 +179,8 @@ class HinfController(Controller):
             raise ParamError("obstacle_model", "must be auto, point or surface")
         if p.dismissed not in ("follow", "stop"):
             raise ParamError("dismissed", "must be follow or stop")
+        if p.index_disturbance not in DISTURBANCES:
+            raise ParamError("index_disturbance", f"must be one of {', '.join(DISTURBANCES)}")
         if p.boundary_points < 1:
             raise ParamError("boundary_points", "must be at least 1")
         try:
@@ -228,6 +235,12 @@ class HinfController(Controller):
         self._w_sq = np.zeros(size)
         self._sat = np.zeros(size, bool)
         self._steps = 0
+        # obstacle sets seen, as (first step, obstacles): one entry for a static scene; for
+        # the unit-charge field of the index, evaluated after the run (not in the hot path)
+        self._obstacles0 = tuple(setup.obstacles)
+        self._radius = m.radius
+        self._obstacle_log: list[tuple[int, Any]] = []
+        self._last_obstacles: Any = None
 
     def _scenario_error(self, message: str, key: str, value: Any) -> None:
         from mjformation.errors import ScenarioError
@@ -297,6 +310,9 @@ class HinfController(Controller):
             u += f
         w_sq = 0.0
         if self.field is not None:
+            if obs.obstacles is not self._last_obstacles:
+                self._obstacle_log.append((obs.step, obs.obstacles))
+                self._last_obstacles = obs.obstacles
             w = self.field.field(x, obs.obstacles)
             w_sq = float(np.einsum("nd,nd->", w, w))
             if p.C != 1.0:
@@ -427,9 +443,78 @@ class HinfController(Controller):
             "saturated_steps": int(self._sat[:T].sum()),
         }
 
+    def unit_field_sq(self, positions: np.ndarray, stride: int = 8, rtol: float = 1e-3,
+                      chunk: int = 2_000_000, exact_pairs: int = 20_000_000) -> np.ndarray:
+        """sum_i |hat_w_i|^2 (T,) at the positions (>= T, N, d) of the first T control steps.
+
+        hat_w is the obstacle-avoiding function with every coefficient rho_il = 1 [units^3/s]
+        and no sensing cut-off (delta = inf), the same kernel otherwise (eq. 25 for points, the
+        surface integral (26) of a unit charge, the agent radius when ``inflate``): the
+        exogenous disturbance of the index (13). It is evaluated after the run: at every step
+        when that is at most ``exact_pairs`` agent-charge terms, else on every ``stride``-th
+        step and at the midpoints between them; where the midpoint differs from
+        the linear interpolation by more than ``rtol`` (relative), every step of the interval
+        is evaluated, elsewhere the values are interpolated (the agents move smoothly, and a
+        bulky obstacle's untruncated field over the whole run costs N T K kernel terms).
+        Static obstacles are done in batches of about ``chunk`` agent-charge pairs; moving ones
+        step by step with the obstacles of the step.
+        """
+        p = self.params
+        T = self._steps
+        if self.field is None or T == 0:
+            return np.zeros(T)
+        unit = ObstacleField(self._obstacles0, 1.0, np.inf, p.obstacle_model, p.boundary_points,
+                             radius=self._radius if p.inflate else 0.0, add_margin=p.inflate)
+        x = np.asarray(positions, float)[:T]
+        n, d = x.shape[1], x.shape[2]
+        log_steps = np.array([k for k, _ in self._obstacle_log])
+        sets = [ob for _, ob in self._obstacle_log]
+        static = [len(ob) == len(self._obstacles0) and all(
+            a is b for a, b in zip(ob, self._obstacles0, strict=True)) for ob in sets]
+        per = max(1, chunk // max(n * max(unit.n_charges, 1), 1))  # steps per batch
+        out = np.full(T, np.nan)
+
+        def evaluate(ks: np.ndarray) -> None:
+            ks = ks[np.isnan(out[ks])]
+            if not len(ks):
+                return
+            which = np.searchsorted(log_steps, ks, side="right") - 1
+            fixed = ks[np.asarray(static)[which]]
+            for a in range(0, len(fixed), per):
+                kk = fixed[a:a + per]
+                w = unit.field(x[kk].reshape(-1, d)).reshape(len(kk), n, d)
+                out[kk] = np.einsum("tnd,tnd->t", w, w)
+            for k, j in zip(ks, which, strict=True):
+                if not static[j]:
+                    w = unit.field(x[k], sets[j])
+                    out[k] = np.einsum("nd,nd->", w, w)
+
+        if stride < 2 or T < 2 * stride or T * n * unit.n_charges <= exact_pairs:
+            evaluate(np.arange(T))
+            return out
+        ends = np.unique(np.append(np.arange(0, T, stride), T - 1))
+        mids = (ends[:-1] + ends[1:]) // 2
+        evaluate(np.concatenate([ends, mids]))
+        fa, fb, fm = out[ends[:-1]], out[ends[1:]], out[mids]
+        lin = fa + (fb - fa) * (mids - ends[:-1]) / (ends[1:] - ends[:-1])
+        bad = np.abs(fm - lin) > rtol * np.maximum(np.abs(fm), 1e-300)
+        if np.any(bad):
+            evaluate(np.concatenate([np.arange(a + 1, b) for a, b in
+                                     zip(ends[:-1][bad], ends[1:][bad], strict=True)]))
+        todo = np.isnan(out)
+        if np.any(todo):
+            known = ~todo
+            out[todo] = np.interp(np.nonzero(todo)[0], np.nonzero(known)[0], out[known])
+        return out
+
     def run_metrics(self, trajectory: Any) -> dict[str, Any]:
-        """The paper's metrics (``{"hinf": {...}}``), merged into metrics.json by the loop."""
+        """The paper's metrics (``{"hinf": {...}, "hinf_index": ..., "rho_min": ...}``),
+        merged into metrics.json by the loop; both readings of w in the index (13)."""
         from mjformation.hinf_index import hinf_metrics
 
-        return hinf_metrics(trajectory, self.stats(), alpha=self.params.index_initial_weight,
-                            beta=self.params.index_disturbance_weight)
+        stats = self.stats()
+        if self.field is not None:
+            stats["w_unit_sq"] = self.unit_field_sq(trajectory.positions)
+        p = self.params
+        return hinf_metrics(trajectory, stats, alpha=p.index_initial_weight,
+                            beta=p.index_disturbance_weight, disturbance=p.index_disturbance)

@@ -1,7 +1,7 @@
 """Sparse linear MPC with tangent-plane obstacle half-spaces (the project's default MPC).
 
 One QP per control step over the predicted states X_0..X_h (N 2d each) and inputs
-U_0..U_{h-1} (N d each), plus one slack sigma_ij >= 0 per agent i and step j:
+U_0..U_{h-1} (N d each) (and, in the L1 QP, one slack sigma_ij >= 0 per agent i, step j):
 
     minimise  sum_{j=1..h} w_p |p_j - r_j|^2 + w_v |v_j - rv_j|^2  (j = h: see terminal_cost)
               + sum_{j=0..h-1} w_u |u_j - a_j|^2                    (a_j = 0 without feedforward)
@@ -32,13 +32,18 @@ normal n = unit(p_bar_I - p_bar_J) (Cauchy-Schwarz makes the row conservative). 
 phase (bounding radius, ``obstacle_range``) and fixed slots keep the pattern fixed
 (:mod:`qp_barriers`).
 
-**Soft rows (exact L1 penalty).** The slack sigma_ij relaxes all of agent i's rows at step j
-(its obstacle slots and its pairs) with linear weight rho, so the QP is always feasible and,
-whenever the hard problem is feasible and rho exceeds the sum of the multipliers of the rows
-sharing a slack, the slacks are zero and the answer is the hard one (exact penalty). One
-slack per (agent, step) instead of one per row keeps the QP small (h N instead of
-h (N K + M) extra variables and rows) and rho moderate: OSQP scales the cost by the largest
-|q|, so a huge rho flattens the quadratic part and costs hundreds of ADMM iterations.
+**Soft rows (exact L1 penalty), solved hard-first.** The slack sigma_ij relaxes all of agent
+i's rows at step j (its obstacle slots and its pairs) with linear weight rho, so that QP is
+always feasible and, whenever the hard problem is feasible and rho exceeds the sum of the
+multipliers of the rows sharing a slack, its slacks are zero and its answer is the hard one
+(exact penalty). Each step first solves the hard QP (the same rows without slacks: the
+rho = infinity limit of the exact penalty) and solves the L1 QP only when OSQP does not return
+a trusted hard answer (infeasible or stalled). Why: the multipliers of tangent planes on the
+next positions are large (the input moves p_{k+1} by only dt^2/2 u), so a rho large enough
+to be exact (measured: > 1000 on the thesis scenes) dominates OSQP's cost scaling and costs
+hundreds to thousands of ADMM iterations, while the hard QP has no linear cost at all. One
+slack per (agent, step) instead of one per row keeps the L1 QP small (h N instead of
+h (N K + M) extra variables and rows). Both QPs are set up once and updated.
 
 What MPC guarantees, honestly: at a step whose slacks are all <= ``slack_tolerance`` (status
 ``solved``), the planned next position meets every half-space, so on the exact linear plant
@@ -47,8 +52,10 @@ pairs are separated, at the next sample (within the QP tolerance, absorbed by th
 back-off). A step with a larger slack is reported ``relaxed`` (SolveInfo.slack = the largest
 slack [units]) and carries no guarantee. Nothing is claimed between samples.
 
-Fallback (untrusted QP): the previous trusted plan's next input (shifted plan) if there is
-one, else braking u = clip(-v / dt); both ``fallback``. SolveInfo.violation: the worst
+Fallback (neither QP trusted): the previous trusted plan's next input (shifted plan) if there
+is one, else braking u = clip(-v / dt); both ``fallback``. OSQP runs two-phase (``coarse_eps``
+1e-3 with polishing, else on to ``eps`` 1e-5, see :mod:`qp_osqp`), warm-started with the
+previous hard solution shifted one step (in error coordinates E_j <- E_{j+1} exactly). SolveInfo.violation: the worst
 violation of the hard rows (initial state, dynamics, input and velocity bounds) by the
 returned solution, recomputed from the matrices.
 """
@@ -105,7 +112,8 @@ class MpcParams:
     slacks above it make the step ``relaxed``; relinearize: extra linearise-and-solve passes
     per step; backoff [units]: added to every inflation; all_pairs_max_agents: see clf_cbf;
     eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap; rho, adaptive_rho: OSQP's
-    initial ADMM step and its adaptation.
+    initial ADMM step and its adaptation; coarse_eps: tolerance of the first, polished ADMM
+    pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`.
     """
 
     horizon: int = 10
@@ -120,7 +128,7 @@ class MpcParams:
     agent_barriers: bool = True
     agent_margin: float = 0.1
     pair_range: float = 5.0
-    slack_weight: float = 300.0
+    slack_weight: float = 1000.0
     slack_tolerance: float = 1e-4
     relinearize: int = 0
     backoff: float = 1e-3
@@ -129,7 +137,7 @@ class MpcParams:
     max_iter: int = 4000
     rho: float = 0.1
     adaptive_rho: bool = True
-    polish: bool = False
+    coarse_eps: float = 1e-3
 
 
 class MpcLayout:
@@ -476,7 +484,7 @@ class MpcController(Controller):
         check_positive(p, "position_weight", "input_weight", "obstacle_range", "pair_range",
                        "slack_weight", "eps", "rho")
         check_positive(p, "velocity_weight", "agent_margin", "backoff", "slack_tolerance",
-                       allow_zero=True)
+                       "coarse_eps", allow_zero=True)
         if p.max_obstacles_per_agent < 0:
             raise ParamError("max_obstacles_per_agent", "must be >= 0")
         if p.relinearize < 0:
@@ -505,8 +513,7 @@ class MpcController(Controller):
         self._obstacles_ref: Any = setup.obstacles
         p = self.params
         self.settings = osqp_settings(eps_abs=p.eps, eps_rel=p.eps, max_iter=p.max_iter,
-                                      rho=p.rho, adaptive_rho=p.adaptive_rho,
-                                      polishing=p.polish)
+                                      rho=p.rho, adaptive_rho=p.adaptive_rho)
         self.plan: tuple[np.ndarray, np.ndarray] | None = None  # (X, U) of the last solve
         self.plan_step = -10
         self.last_rows: dict[str, np.ndarray] = {}
@@ -565,13 +572,14 @@ class MpcController(Controller):
             self.last_p_bar = p_bar
         return q
 
-    @staticmethod
-    def _solve(qp: OsqpQp | None, lay: MpcLayout, q: np.ndarray, settings: dict,
+    def _solve(self, qp: OsqpQp | None, lay: MpcLayout, q: np.ndarray, settings: dict,
                x0: np.ndarray | None = None) -> tuple[OsqpQp, Any]:
         if qp is None:
             A = lay.A.copy()
             A.data = lay.Ax()
-            qp = OsqpQp(lay.P, q, A, lay.l, lay.u, settings)
+            ce = self.params.coarse_eps
+            qp = OsqpQp(lay.P, q, A, lay.l, lay.u, settings,
+                        coarse_eps=ce if ce > 0 else None)
         else:
             qp.update(q=q, l=lay.l, u=lay.u, Ax=lay.Ax())
         return qp, qp.solve(x0)

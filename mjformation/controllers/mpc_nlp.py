@@ -320,7 +320,7 @@ class MpcNlpController(Controller):
     def __call__(self, obs: Observation) -> Command:
         p = np.asarray(obs.positions, float)
         v = np.asarray(obs.velocities, float)
-        h, N, d = self.h, self.N, self.d
+        h, d = self.h, self.d
         k = obs.step
         samples = [obs.reference] + [self.refs.get(k + j) for j in range(1, h + 1)]
         R = np.concatenate([np.stack([s.positions for s in samples]),

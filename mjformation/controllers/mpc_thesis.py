@@ -195,7 +195,6 @@ class MpcThesisController(Controller):
         h = self.params.horizon
         assert self.pre_positions is not None
         T = self.n_steps
-        N, d = self.model.n_agents, self.model.dim
         j = np.arange(1, h + 1)
         idx = k + j + self.params.preplan_offset
         active_j = (j <= T - k - 2) & (idx <= T)
@@ -237,6 +236,7 @@ class MpcThesisController(Controller):
         n, b, active = self.thesis_rows(obs.step)
         statuses = []
         solve_time = 0.0
+        iters = 0
         sol = None
         for lay_name in ("hard", "soft"):
             lay: MpcLayout = getattr(self, lay_name)
@@ -256,16 +256,18 @@ class MpcThesisController(Controller):
             sol = qp.solve()
             solve_time += time.perf_counter() - t0
             statuses.append(sol.status)
+            iters += sol.iterations
             if sol.trusted:
                 return self._command(lay, sol, solve_time, statuses,
-                                     self._slot0_violation(obs.step, p))
+                                     self._slot0_violation(obs.step, p), iters)
         u = braking_input(self.model, p, v)
         return Command(u=u, kind=ACCELERATION, info=SolveInfo(
-            status=FALLBACK, solver_status=statuses[-1], solve_time=solve_time, fallback=True,
+            status=FALLBACK, solver_status=statuses[-1], iterations=iters,
+            solve_time=solve_time, fallback=True,
             message=f"braking fallback after: {', '.join(statuses)}"))
 
     def _command(self, lay: MpcLayout, sol, solve_time: float, statuses: list[str],
-                 slot0: float) -> Command:
+                 slot0: float, iters: int | None = None) -> Command:
         X, U, slacks = lay.split(sol.x)
         umax = self.model.max_input
         u = np.clip(U[0], -umax, umax)
@@ -277,5 +279,6 @@ class MpcThesisController(Controller):
                                                  if slot0 > SLOT0_TOLERANCE else ""))
         return Command(u=u, kind=ACCELERATION, info=SolveInfo(
             status=RELAXED if relaxed else SOLVED, solver_status=statuses[-1],
-            iterations=sol.iterations, solve_time=solve_time, slack=slack if slack > 1e-4
+            iterations=sol.iterations if iters is None else iters, solve_time=solve_time,
+            slack=slack if slack > 1e-4
             else 0.0, violation=viol, message=msg))

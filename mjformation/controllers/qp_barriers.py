@@ -14,7 +14,8 @@ it: h(x) >= n' x - b for every x).
 
 Broad phase: ``lower_bound = |p - center| - bounding_radius - rho_o`` never exceeds the true
 h(p); an obstacle is a candidate for a point when lower_bound <= range, and each point keeps
-its K nearest candidates (by lower bound) in fixed *slots*, so rows have a fixed pattern
+its K nearest candidates (by lower bound; slot k = obstacle k when there are at most K) in
+fixed *slots*, so rows have a fixed pattern
 (slot k of agent i always acts on agent i's variables) whichever obstacle fills the slot.
 
 Agent pairs: the separating plane between p_i and p_j at linearisation points (p_bar_i,
@@ -27,8 +28,8 @@ with the QP, only when a pair comes within sensing range that the pattern does n
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -50,7 +51,7 @@ class ObstacleTable:
 
     @classmethod
     def build(cls, obstacles: Sequence[Obstacle], dim: int, agent_radius: float,
-              backoff: float = DEFAULT_BACKOFF, extra_margin: float = 0.0) -> "ObstacleTable":
+              backoff: float = DEFAULT_BACKOFF, extra_margin: float = 0.0) -> ObstacleTable:
         obstacles = tuple(obstacles)
         n = len(obstacles)
         centers = np.zeros((n, dim))
@@ -81,26 +82,21 @@ def nearest_slots(points: np.ndarray, table: ObstacleTable, k_slots: int, range_
                   ) -> np.ndarray:
     """(M, K) obstacle index per slot for points (M, d), -1 for an empty slot.
 
-    Candidates have lower bound |p - c| - bounding - rho <= range_; slots are filled by
-    increasing lower bound.
+    Candidates have lower bound |p - c| - bounding - rho <= range_. With at most K obstacles
+    slot k holds obstacle k (no sorting needed); otherwise the slots hold the K candidates
+    with the smallest lower bounds, nearest first.
     """
     m = points.shape[0]
-    out = np.full((m, k_slots), -1, np.int64)
     if table.count == 0 or k_slots == 0 or m == 0:
-        return out
+        return np.full((m, k_slots), -1, np.int64)
     diff = points[:, None, :] - table.centers[None, :, :]
     lb = np.sqrt(np.einsum("mod,mod->mo", diff, diff)) - table.bounding - table.inflate
-    kk = min(k_slots, table.count)
-    if table.count > kk:
-        part = np.argpartition(lb, kk - 1, axis=1)[:, :kk]
-    else:
-        part = np.broadcast_to(np.arange(table.count), (m, table.count))
-    lbp = np.take_along_axis(lb, part, axis=1)
-    order = np.argsort(lbp, axis=1)
-    idx = np.take_along_axis(part, order, axis=1)
-    ok = np.take_along_axis(lbp, order, axis=1) <= range_
-    out[:, :kk] = np.where(ok, idx, -1)
-    return out
+    if table.count <= k_slots:
+        out = np.full((m, k_slots), -1, np.int64)
+        out[:, : table.count] = np.where(lb <= range_, np.arange(table.count), -1)
+        return out
+    idx = np.argsort(lb, axis=1)[:, :k_slots]
+    return np.where(np.take_along_axis(lb, idx, axis=1) <= range_, idx, -1)
 
 
 def slot_halfspaces(points: np.ndarray, slots: np.ndarray, table: ObstacleTable,
@@ -110,12 +106,15 @@ def slot_halfspaces(points: np.ndarray, slots: np.ndarray, table: ObstacleTable,
     shift: optional (M, K, d) displacement of each slot's obstacle (moving obstacles at a
     later time): the half-space of the moved obstacle is (n, b + n' shift), computed at
     p - shift. Empty slots get n = 0, b = 0 (their rows are switched off by the caller).
+    One ``halfspace`` call per obstacle in use, over all the points it serves.
     """
     m, k = slots.shape
     d = points.shape[1]
     n = np.zeros((m, k, d))
     b = np.zeros((m, k))
-    for o in np.unique(slots[slots >= 0]):
+    used = np.zeros(table.count + 1, bool)
+    used[slots.ravel()] = True  # index -1 marks the extra last entry
+    for o in np.flatnonzero(used[:-1]):
         rows, cols = np.nonzero(slots == o)
         p = points[rows]
         if shift is not None:

@@ -119,6 +119,9 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
     setup = ControlSetup(model=model, obstacles=tuple(obstacles), preview=preview,
                          n_steps=n_steps, seed=sim.seed, scenario=scenario,
                          time_unit=reference.time_unit)
+    wall0 = time.perf_counter()  # the run's wall time includes the controller's set-up
+    ctrl.reset(setup)
+    # after reset: a thesis variant decides its disturbance in its pre-run (Algorithm 2.1)
     noise = ctrl.plant_velocity_noise()
     noise = sim.velocity_noise if noise is None else noise
     plant_obj: Plant
@@ -137,8 +140,6 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
 
         supervisor = build_supervisor(scenario, obstacles, dt)
 
-    wall0 = time.perf_counter()  # the run's wall time includes the controller's set-up
-    ctrl.reset(setup)
     log = TrajectoryLogger(n_steps, model.n_agents, model.dim, dt, ctrl.command_kind)
     bar = None
     if progress:
