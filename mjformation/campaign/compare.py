@@ -41,6 +41,16 @@ _DEFAULT_ROWS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 PRESETS = ("thesis", "default")
 
+# Per-row deviations of the thesis preset from the spec, each with the evidence for it.
+# The thesis' stored LQR wave result (169.70 / 40.30) is reproduced by a wave of amplitude 0.4
+# (169.82 / 40.73), not the spec's 0.6 (220.5 / 49.7, which the CLF and MPC wave rows do
+# match exactly): its LQR run used another version of wave_5_200_8. docs/thesis.md has the
+# amplitude scan.
+THESIS_ROW_OVERRIDES: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
+    ("wave", "LQR"): (("reference.amplitude=0.4",),
+                      "wave amplitude 0.4: the thesis' LQR wave result matches it, not 0.6"),
+}
+
 
 def compare_specs(preset: str, trajectories: Sequence[str] = TRAJECTORIES,
                   obstacle_sets: Sequence[str] = OBSTACLE_SETS, rows: Sequence[str] = ROWS,
@@ -58,6 +68,10 @@ def compare_specs(preset: str, trajectories: Sequence[str] = TRAJECTORIES,
                 ctrl, ov = table[row]
                 scenario = resolve_scenario(f"{traj}_{obs}")
                 tags = {"trajectory": traj, "obstacles": obs, "row": row, "preset": preset}
+                if preset == "thesis" and (traj, row) in THESIS_ROW_OVERRIDES:
+                    extra, note = THESIS_ROW_OVERRIDES[(traj, row)]
+                    ov = tuple(ov) + extra
+                    tags["note"] = note
                 specs.append(RunSpec(scenario=scenario, overrides=tuple(ov) + tuple(
                     extra_overrides), controller=ctrl, plant=plant, seed=0, video=video,
                     label=f"{traj}/{obs}/{row}", tags=tags))
@@ -97,7 +111,7 @@ TABLE_COLUMNS = ("trajectory", "obstacles", "row", "status", "time_s", "formatio
 THESIS_COLUMNS = ("trajectory", "obstacles", "row", "status", "time_s", "thesis_time_s",
                   "speedup", "distance", "thesis_distance", "distance_ratio", "energy",
                   "thesis_energy", "energy_ratio", "within_tolerance", "formation_error_mean",
-                  "min_obstacle_clearance")
+                  "min_obstacle_clearance", "note")
 
 
 def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list[Path]:

@@ -63,11 +63,14 @@ def thesis_circles(obstacles: Sequence, dim: int) -> tuple[np.ndarray, np.ndarra
 class ClfCbfThesisParams:
     """Parameters of ``clf_cbf_thesis``: margin [units] added to every circle radius (the
     thesis: 1); relax_weight: w's weight in the cost (the thesis: 0.1); eps: OSQP tolerance
-    (tight, because the thesis used an interior-point solver)."""
+    (tight, because the thesis used an interior-point solver); time_base: ``thesis`` (the per-step
+    v as the velocity reference: its mismatch) or ``consistent`` (the true velocity; the one
+    change used to answer the plateau question in docs/thesis.md)."""
 
     margin: float = 1.0
     relax_weight: float = 0.1
     eps: float = 1e-6
+    time_base: str = "thesis"
 
 
 class ThesisClfLayout:
@@ -150,10 +153,12 @@ class ClfCbfThesisController(Controller):
             raise ParamError("relax_weight", f"must be > 0, got {p.relax_weight!r}")
         if not p.eps > 0:
             raise ParamError("eps", f"must be > 0, got {p.eps!r}")
+        if p.time_base not in ("thesis", "consistent"):
+            raise ParamError("time_base", "must be thesis or consistent")
 
     def reset(self, setup: ControlSetup) -> None:
         self.model = setup.model
-        self.time_unit = setup.time_unit
+        self.time_unit = setup.time_unit if self.params.time_base == "thesis" else 1.0
         self.centers, radii = thesis_circles(setup.obstacles, self.model.dim)
         self.radii = radii + self.params.margin
         self.layout = ThesisClfLayout(self.model, len(self.radii), self.params.relax_weight)

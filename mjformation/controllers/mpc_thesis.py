@@ -72,7 +72,9 @@ class MpcThesisParams:
     """Parameters of ``mpc_thesis``: horizon h (the thesis: 1 or 10); margin [units] added to
     the circle radii (1); state_weight (10) and input_weight (1, pre-run only); preplan_offset
     (1: the code, 0: the spec's wording); eps: OSQP tolerance (tight: the thesis used an
-    interior-point solver); velocity_noise [units/s]: the plant disturbance it reports."""
+    interior-point solver); velocity_noise [units/s]: the plant disturbance it reports;
+    time_base: ``thesis`` (per-step v as the velocity reference) or ``consistent`` (the true
+    velocity; used to answer the plateau question in docs/thesis.md)."""
 
     horizon: int = 10
     margin: float = 1.0
@@ -81,6 +83,7 @@ class MpcThesisParams:
     preplan_offset: int = 1
     eps: float = 1e-6
     velocity_noise: float = THESIS_NOISE
+    time_base: str = "thesis"
 
 
 class MpcThesisController(Controller):
@@ -95,6 +98,8 @@ class MpcThesisController(Controller):
         p = self.params
         if isinstance(p.horizon, bool) or not isinstance(p.horizon, int) or p.horizon < 1:
             raise ParamError("horizon", f"must be an integer >= 1, got {p.horizon!r}")
+        if p.time_base not in ("thesis", "consistent"):
+            raise ParamError("time_base", "must be thesis or consistent")
         for name in ("margin", "velocity_noise"):
             if not np.isfinite(getattr(p, name)) or getattr(p, name) < 0:
                 raise ParamError(name, "must be >= 0")
@@ -131,7 +136,8 @@ class MpcThesisController(Controller):
         self.centers, radii = thesis_circles(self.obstacles, self.model.dim)
         self.raw_radii = radii
         self.radii = radii + self.params.margin
-        self.refs = ReferencePreview(setup.preview, setup.time_unit)
+        self.refs = ReferencePreview(setup.preview, setup.time_unit
+                                     if self.params.time_base == "thesis" else 1.0)
         self.settings = osqp_settings(eps_abs=self.params.eps, eps_rel=self.params.eps,
                                       max_iter=20000)
         self.free = self._layout(False, self.params.input_weight, soft=False)

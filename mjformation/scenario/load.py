@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import re
 import types
 import typing
 from pathlib import Path
@@ -98,7 +99,13 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+# YAML 1.1 reads 1e-6 (no dot) as a string; accept scientific notation as the number it means.
+_SCIENTIFIC = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
+
+
 def _check_float(v: Any, file: str, key: str) -> float:
+    if isinstance(v, str) and _SCIENTIFIC.fullmatch(v.strip()):
+        v = float(v)
     if not _is_number(v):
         raise ScenarioError("must be a number", file, key, v)
     if not math.isfinite(v):
