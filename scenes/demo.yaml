@@ -1,0 +1,25 @@
+# The `make demo` scenario: the thesis wave among its five obstacles, MPC with tangent planes.
+# Consistent time base: one thesis step = 0.5 s = one control period, so the
+# reference velocity is the true derivative. See docs/thesis.md.
+name: demo
+description: "the default demo: thesis wave, five obstacles, MPC h=10 on the MuJoCo plant"
+sim: {timestep: 0.01, control_period: 0.5, steps: 200, seed: 0, plant: mujoco}
+agents:
+  count: 5
+  dim: 2
+  radius: 0.5
+  max_input: 10.0
+  max_velocity: 5.0
+  initial: {kind: circle, radius: 2.0}
+formation: {shape: circle, radius: 8}
+reference: {kind: wave, time_unit: 0.5}
+obstacles:
+  - {kind: cylinder, name: obstacle0, center: [16, 30], radius: 8, height: 2.0, margin: 1.0}
+  - {kind: cylinder, name: obstacle1, center: [30, 18], radius: 8, height: 2.0, margin: 1.0}
+  - {kind: cylinder, name: obstacle2, center: [16, -20], radius: 5, height: 2.0, margin: 1.0}
+  - {kind: cylinder, name: obstacle3, center: [30, -12], radius: 5, height: 2.0, margin: 1.0}
+  - {kind: cylinder, name: obstacle4, center: [15, 15], radius: 7, height: 2.0, margin: 1.0}
+controller: mpc
+mpc: {horizon: 10}
+render: {camera: top, width: 640, height: 480, fps: 30, speed: 4.0, quality: fast}
+
