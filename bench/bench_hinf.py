@@ -9,12 +9,19 @@ Cases (targets from the project brief):
     k-nearest graph and with a few spheres.
 
 Run: ``.venv/bin/python bench/bench_hinf.py`` (prints medians and the ratio to the target).
+
+``--plants``: instead, the kinematic (linear) plant against MuJoCo (velocity actuators, lag
+m/kv) on example 1 and the trench (example 3), at the scenes' kv and at kv = 50 N s/m (a 20 ms
+lag): the paper's measures, the clearance, contacts, the velocity tracking error |v - u| and the
+largest path difference max_t max_i |p_mujoco - p_linear| (the table of docs/hinf.md).
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -94,5 +101,48 @@ def main() -> None:
            1e-2)
 
 
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def compare_plants() -> None:
+    """Linear vs MuJoCo plant on example 1 and the trench (see the module docstring)."""
+    from mjformation.scenario.load import load_scenario
+    from mjformation.sim.loop import run
+
+    cases = [("hinf_example1", []), ("hinf_example1", ["obstacles=[]"]), ("hinf_example3", [])]
+    head = (f"{'scene':<22s} {'plant':<16s} {'Phi(T)':>9s} {'max Phi':>9s} {'e(T)':>9s} "
+            f"{'I exo':>10s} {'I applied':>10s} {'clearance':>9s} {'contacts':>8s} "
+            f"{'|v-u| mean':>10s} {'max |dp|':>9s}  events")
+    print(head)
+    for scene, extra in cases:
+        base = None
+        sc0 = load_scenario(SCENES / f"{scene}.yaml", extra)
+        kv = sc0.agents.velocity_gain
+        for plant, ov in (("linear", []), (f"mujoco kv={kv:g}", []),
+                          ("mujoco kv=50", ["agents.velocity_gain=50.0"])):
+            sc = load_scenario(SCENES / f"{scene}.yaml", extra + ov)
+            r = run(sc, plant="linear" if plant == "linear" else "mujoco")
+            m, tr = r.metrics, r.trajectory
+            h = m["hinf"]
+            if base is None:
+                base = tr
+            dp = float(np.linalg.norm(tr.positions - base.positions, axis=-1).max())
+            lag = float(np.linalg.norm(tr.velocities[1:] - tr.commands, axis=-1).mean())
+            ev = ", ".join(f"{e['label']} t={e['t']:.2f} x={tr.positions[e['step']].mean(0)[0]:.2f}"
+                           for e in tr.events if not e.get("deferred"))
+            clr = m["min_obstacle_clearance"]
+            name = scene + (" (no obst.)" if extra else "")
+            print(f"{name:<22s} {plant:<16s} {h['disagreement']['final']:9.3g} "
+                  f"{h['disagreement']['max']:9.3g} {h['paper_formation_error']['final']:9.4f} "
+                  f"{h['index'] or 0:10.4g} {h['index_applied'] or 0:10.4g} "
+                  f"{'-' if clr is None else f'{clr:.4f}':>9s} "
+                  f"{m['contacts']['agent_obstacle']:8d} {lag:10.3g} {dp:9.3g}  {ev}")
+
+
 if __name__ == "__main__":
-    main()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plants", action="store_true", help="compare the linear and MuJoCo plants")
+    if ap.parse_args().plants:
+        compare_plants()
+    else:
+        main()

@@ -34,4 +34,4 @@ hinf:
   rho: 0.5
   delta: 2.0
   boundary_points: 600
-render: {camera: perspective, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 90}
+render: {camera: follow, width: 640, height: 480, fps: 30, speed: 2.0, quality: fast, trail: 90}

@@ -36,4 +36,4 @@ hinf:
   rho: 0.5
   delta: 3.0
   obstacle_model: auto     # point obstacles by eq. (25), bulky ones by eq. (26)
-render: {camera: follow, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 90}
+render: {camera: top, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 360}

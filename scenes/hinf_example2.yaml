@@ -31,4 +31,4 @@ hinf:
   delta: 3.0
   obstacle_model: auto
   boundary_points: 2000
-render: {camera: follow, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 90}
+render: {camera: follow, width: 640, height: 480, fps: 30, speed: 2.0, quality: fast, trail: 90}

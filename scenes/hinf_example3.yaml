@@ -44,4 +44,4 @@ automaton:
       label: transform 2
       to: square
       guard: {clear: {obstacle: trench, delta: 0.5, passed: true}}
-render: {camera: follow, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 90}
+render: {camera: follow, width: 640, height: 480, fps: 30, speed: 2.0, quality: fast, trail: 90}

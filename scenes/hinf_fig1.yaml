@@ -47,4 +47,4 @@ automaton:
     - {from: pair, label: unite, to: block, guard: {clear: {obstacle: rock, delta: 1.0, passed: true}}}
     - {from: block, label: transform 2, to: wide, guard: {after: 4.0}}
     - {from: wide, label: dismiss, to: free, guard: {region: {box: {low: [21.0, -5.0], high: [100.0, 5.0]}}}}
-render: {camera: follow, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 90}
+render: {camera: follow, width: 640, height: 480, fps: 30, speed: 2.0, quality: fast, trail: 90}

@@ -35,4 +35,4 @@ hinf:
   rho: 0.5
   delta: 3.0
   index_disturbance: exogenous
-render: {camera: follow, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 90}
+render: {camera: top, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 420}

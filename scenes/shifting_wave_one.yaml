@@ -2,7 +2,7 @@
 # Consistent time base: one thesis step = 0.5 s = one control period, so the
 # reference velocity is the true derivative. See docs/thesis.md.
 name: shifting_wave_one
-description: thesis shifting wave, one obstacles, 5 agents in a circle of radius 8
+description: thesis shifting wave, one obstacle, 5 agents in a circle of radius 8
 sim: {timestep: 0.01, control_period: 0.5, steps: 200, seed: 0, plant: mujoco}
 agents:
   count: 5

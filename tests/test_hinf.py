@@ -428,21 +428,29 @@ def test_all_hinf_scenes_load():
         assert sc.controller == "hinf" and sc.agents.dynamics == "single_integrator"
 
 
-def test_example1_without_obstacles_converges_on_the_linear_plant():
+@pytest.mark.parametrize("plant", ["linear", "mujoco"])
+def test_example1_without_obstacles_converges(plant):
+    """DF1 on both plants: from the paper's starts, without obstacles, the formation error ends
+    under 1 % of its initial value (MuJoCo: velocity actuators with kv = 2000, a 0.5 ms lag)."""
     from mjformation.scenario.load import load_scenario
     from mjformation.sim.loop import run
 
     sc = load_scenario(SCENES / "hinf_example1.yaml",
                        ["obstacles=[]", "hinf.drift=reference", "sim.duration=8.0"])
-    m = run(sc, plant="linear").metrics
+    m = run(sc, plant=plant).metrics
     fe = m["formation_error"]
     assert fe["final"] < 0.01 * fe["initial"], fe
     assert m["hinf"]["df1"]["converged"]
-    # the paper's own drift: the shape converges (DF1) while the group moves away
+    assert m["contacts"]["agent_agent"] == 0
+    # the paper's own drift: the shape converges (DF1) while the group moves away; e(t) (the
+    # paper's Fig. 4 error) ends under 1 % of its initial value too
     sc = load_scenario(SCENES / "hinf_example1.yaml", ["obstacles=[]", "sim.duration=8.0"])
-    m = run(sc, plant="linear").metrics
-    assert m["hinf"]["df1"]["converged"] and m["hinf"]["disagreement"]["final"] < 1e-3
-    assert m["hinf"]["index_terms"]["w_energy"] == 0.0
+    m = run(sc, plant=plant).metrics
+    h = m["hinf"]
+    assert h["df1"]["converged"] and h["disagreement"]["final"] < 1e-3
+    e = h["paper_formation_error"]
+    assert abs(e["final"]) < 0.01 * abs(e["initial"]), e
+    assert h["index_terms"]["w_energy"] == 0.0 and h["index_terms"]["w_unit_energy"] == 0.0
 
 
 def test_example1_with_obstacles_reports_the_index():
@@ -454,6 +462,53 @@ def test_example1_with_obstacles_reports_the_index():
     assert m["index_terms"]["w_energy"] > 0.0
     assert 0.0 < m["index"] < 1.0
     assert m["rho_min_last"] > 70.0
+
+
+def _trench_run(plant: str):
+    from mjformation.geometry import obstacles_from_configs
+    from mjformation.scenario.load import load_scenario
+    from mjformation.sim.loop import run
+
+    sc = load_scenario(SCENES / "hinf_example3.yaml")
+    walls = obstacles_from_configs(sc.obstacles, 2)
+    return sc, walls, run(sc, plant=plant)
+
+
+def _check_trench(sc, walls, r) -> None:
+    """square -> line before the trench, line -> square after it, every agent through the gap."""
+    tr, m = r.trajectory, r.metrics
+    cfg = sc.obstacles[0]
+    x_in = cfg.center[0] - cfg.wall_length / 2  # the walls span x in [x_in, x_out]
+    x_out = cfg.center[0] + cfg.wall_length / 2
+    half_gap = cfg.gap / 2
+    ev = [e for e in tr.events if not e.get("deferred")]
+    assert [(e["label"], e["from"], e["to"]) for e in ev] == [
+        ("transform 1", "square", "line"), ("transform 2", "line", "square")], ev
+    at_line = tr.positions[ev[0]["step"]]
+    assert at_line[:, 0].max() < x_in - 1.0  # sensed ahead, not on arrival
+    at_square = tr.positions[ev[1]["step"]]
+    assert at_square[:, 0].min() > x_out  # restored only once all are past the walls
+    # while the line is in the trench the slots are the line's, the square's in front of it
+    assert str(tr.modes[ev[0]["step"] + 1]) == "line" and str(tr.modes[-1]) == "square"
+    # every agent passes the gap: at some step inside the walls' x-span with its body within
+    # the free width (|y| < gap/2 - radius)
+    p = tr.positions
+    inside = (p[..., 0] > x_in) & (p[..., 0] < x_out)
+    in_gap = inside & (np.abs(p[..., 1] - cfg.center[1]) < half_gap - sc.agents.radius)
+    assert np.all(in_gap.any(axis=0)), in_gap.any(axis=0)
+    assert np.all(np.abs(p[..., 1][inside]) < half_gap)  # never beside the gap within the walls
+    assert m["contacts"]["agent_obstacle"] == 0 and m["min_obstacle_clearance"] > 0.05
+    assert m["hinf"]["disagreement"]["final"] < 1e-3  # the square is back
+    assert {o.name for o in walls} == {"trench_left", "trench_right"}
+
+
+def test_trench_line_before_square_after_through_the_gap():
+    _check_trench(*_trench_run("linear"))
+
+
+@pytest.mark.slow
+def test_trench_on_the_mujoco_plant():
+    _check_trench(*_trench_run("mujoco"))
 
 
 @pytest.mark.slow
