@@ -9,6 +9,10 @@ fallback input, never an exception in the loop and never the solver's garbage.
 State convention: agent i has position p_i (d,) and velocity v_i (d,); its discrete model
 is x_i+ = A_i x_i + B_i u_i with x_i = [p_i; v_i] (2d,) for the double integrator and
 x_i = p_i (d,) for the single integrator. Stacked states are agent by agent.
+
+The per-step value types (Observation, Command, SolveInfo) are slotted, not frozen, dataclasses:
+they are built several times per control step, and a frozen dataclass costs about 5x more to
+construct (2.6 us against 0.5 us here). Treat them as read-only.
 """
 
 from __future__ import annotations
@@ -95,7 +99,7 @@ class RefSample:
     offsets: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Observation:
     """What a controller sees at control step ``step`` (time ``t`` = step * dt [s]).
 
@@ -137,7 +141,7 @@ class ControlSetup:
     time_unit: float = 1.0
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SolveInfo:
     """How a command was obtained.
 
@@ -158,7 +162,7 @@ class SolveInfo:
     message: str = ""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Command:
     """A controller's output: ``u`` (N, d) of ``kind`` acceleration [units/s^2] or velocity
     [units/s], and how it was obtained."""
