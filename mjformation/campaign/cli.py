@@ -32,6 +32,8 @@ def add_compare(sub) -> None:
                    help=f"controller rows: {', '.join(repr(r) for r in ROWS)}")
     p.add_argument("--plant", choices=("linear", "mujoco"))
     p.add_argument("--video", action="store_true", help="render every run's video")
+    p.add_argument("--seeds", type=int, default=8, help="runs per random thesis row (LQR's "
+                   "random start, MPC's noise); the table shows mean and spread (default 8)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     _executor_args(p)
 
@@ -80,8 +82,12 @@ def cmd_compare(args) -> int:
     from mjformation.campaign.grid import validate_specs
     from mjformation.campaign.runner import run_campaign
 
+    if args.seeds < 1:
+        from mjformation.errors import ScenarioError
+
+        raise ScenarioError("must be at least 1", "<cli>", "--seeds", args.seeds)
     specs = compare_specs(args.preset, args.trajectories, args.obstacles, args.rows, args.plant,
-                          args.video, args.overrides)
+                          args.video, args.overrides, seeds=args.seeds)
     validate_specs(specs)
     out = Path(args.out or f"results/compare-{args.preset}")
     result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,

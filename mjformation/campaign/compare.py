@@ -55,8 +55,12 @@ THESIS_ROW_OVERRIDES: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
 def compare_specs(preset: str, trajectories: Sequence[str] = TRAJECTORIES,
                   obstacle_sets: Sequence[str] = OBSTACLE_SETS, rows: Sequence[str] = ROWS,
                   plant: str | None = None, video: bool = False,
-                  extra_overrides: Sequence[str] = ()) -> list[RunSpec]:
-    """The run specs of a compare preset (optionally restricted)."""
+                  extra_overrides: Sequence[str] = (), seeds: int = 1) -> list[RunSpec]:
+    """The run specs of a compare preset (optionally restricted).
+
+    ``seeds``: runs per random row of the thesis preset (LQR's random start, MPC's velocity
+    noise), seeds 0..seeds-1; the table reports their mean and standard deviation.
+    """
     table = _THESIS_ROWS if preset == "thesis" else _DEFAULT_ROWS
     plant = plant or ("linear" if preset == "thesis" else "mujoco")
     specs = []
@@ -72,9 +76,12 @@ def compare_specs(preset: str, trajectories: Sequence[str] = TRAJECTORIES,
                     extra, note = THESIS_ROW_OVERRIDES[(traj, row)]
                     ov = tuple(ov) + extra
                     tags["note"] = note
-                specs.append(RunSpec(scenario=scenario, overrides=tuple(ov) + tuple(
-                    extra_overrides), controller=ctrl, plant=plant, seed=0, video=video,
-                    label=f"{traj}/{obs}/{row}", tags=tags))
+                n_seeds = seeds if (preset == "thesis" and row in RANDOM_ROWS) else 1
+                for seed in range(n_seeds):
+                    specs.append(RunSpec(scenario=scenario, overrides=tuple(ov) + tuple(
+                        extra_overrides), controller=ctrl, plant=plant, seed=seed,
+                        video=video and seed == 0, label=f"{traj}/{obs}/{row}",
+                        tags={**tags, "seed": seed}))
     if preset == "default" and tuple(trajectories) == TRAJECTORIES:
         for row in ("CLF-CBF", "MPC h=10"):
             ctrl, ov = _DEFAULT_ROWS[row]
@@ -84,6 +91,45 @@ def compare_specs(preset: str, trajectories: Sequence[str] = TRAJECTORIES,
                                  tags={"trajectory": "helix_3d", "obstacles": "spheres+boxes",
                                        "row": row, "preset": preset}))
     return specs
+
+
+AGGREGATED = ("time_s", "formation_error_mean", "formation_error_final", "distance", "energy",
+              "min_obstacle_clearance", "min_agent_distance", "contacts_agent_obstacle",
+              "contacts_agent_agent", "controller_median_ms", "fallbacks", "relaxed")
+
+
+def aggregate_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (trajectory, obstacles, row): the mean over its seeds (``n_seeds``, with
+    ``distance_std`` and ``energy_std``); time is the median; clearances the minimum;
+    contacts the maximum; status ``ok`` only if every seed's run was."""
+    import numpy as np
+
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r.get("trajectory"), r.get("obstacles"), r.get("row")), []).append(r)
+    out = []
+    for members in groups.values():
+        agg = dict(members[0])
+        agg.pop("seed", None)
+        agg["n_seeds"] = len(members)
+        agg["status"] = "ok" if all(m.get("status") == "ok" for m in members) else "failed"
+        for col in AGGREGATED:
+            vals = [m.get(col) for m in members if m.get(col) is not None]
+            if not vals:
+                continue
+            if col == "time_s":
+                agg[col] = float(np.median(vals))
+            elif col.startswith("min_"):
+                agg[col] = float(min(vals))
+            elif col.startswith("contacts") or col in ("fallbacks", "relaxed"):
+                agg[col] = max(vals)
+            else:
+                agg[col] = float(np.mean(vals))
+        for col in ("distance", "energy"):
+            vals = [m.get(col) for m in members if m.get(col) is not None]
+            agg[f"{col}_std"] = float(np.std(vals)) if len(vals) > 1 else 0.0
+        out.append(agg)
+    return out
 
 
 def add_thesis_columns(rows: list[dict[str, Any]]) -> None:
@@ -98,6 +144,9 @@ def add_thesis_columns(rows: list[dict[str, Any]]) -> None:
             r["distance_ratio"] = r["distance"] / dist
             r["energy_ratio"] = r["energy"] / energy
             r["speedup"] = t / r["time_s"] if r.get("time_s") else None
+            if r.get("n_seeds", 1) > 1 and r.get("energy_std"):
+                # how many of our seed-to-seed standard deviations the thesis' one draw is off
+                r["thesis_energy_z"] = (energy - r["energy"]) / r["energy_std"]
             tol = 0.10 if r["row"] in RANDOM_ROWS else 0.05
             r["tolerance"] = tol
             r["within_tolerance"] = bool(abs(r["distance_ratio"] - 1) <= tol
@@ -108,16 +157,17 @@ TABLE_COLUMNS = ("trajectory", "obstacles", "row", "status", "time_s", "formatio
                  "distance", "energy", "min_obstacle_clearance", "min_agent_distance",
                  "contacts_agent_obstacle", "contacts_agent_agent", "controller_median_ms",
                  "fallbacks")
-THESIS_COLUMNS = ("trajectory", "obstacles", "row", "status", "time_s", "thesis_time_s",
-                  "speedup", "distance", "thesis_distance", "distance_ratio", "energy",
-                  "thesis_energy", "energy_ratio", "within_tolerance", "formation_error_mean",
+THESIS_COLUMNS = ("trajectory", "obstacles", "row", "n_seeds", "status", "time_s",
+                  "thesis_time_s", "speedup", "distance", "distance_std", "thesis_distance",
+                  "distance_ratio", "energy", "energy_std", "thesis_energy", "energy_ratio",
+                  "thesis_energy_z", "within_tolerance", "formation_error_mean",
                   "min_obstacle_clearance", "note")
 
 
 def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list[Path]:
     from mjformation.campaign.tables import bar_charts, flatten, write_tables
 
-    rows = [flatten(r) for r in records]
+    rows = aggregate_seeds([flatten(r) for r in records])
     order = {(t, o, w): i for i, (t, o, w) in enumerate(
         (t, o, w) for t in TRAJECTORIES + ("helix_3d",) for o in OBSTACLE_SETS +
         ("spheres+boxes",) for w in ROWS)}
