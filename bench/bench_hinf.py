@@ -13,7 +13,9 @@ Run: ``.venv/bin/python bench/bench_hinf.py`` (prints medians and the ratio to t
 ``--plants``: instead, the kinematic (linear) plant against MuJoCo (velocity actuators, lag
 m/kv) on example 1 and the trench (example 3), at the scenes' kv and at kv = 50 N s/m (a 20 ms
 lag): the paper's measures, the clearance, contacts, the velocity tracking error |v - u| and the
-largest path difference max_t max_i |p_mujoco - p_linear| (the table of docs/hinf.md).
+largest path difference max_t max_i |p_mujoco - p_linear|, also with the agents matched as a
+set per step, over the whole run and outside the mode transitions ("calm"; the table of
+docs/hinf.md).
 """
 
 from __future__ import annotations
@@ -104,6 +106,19 @@ def main() -> None:
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
+def matched_difference(a: np.ndarray, b: np.ndarray) -> float:
+    """max_t of max_i |a_i(t) - b_pi(i)(t)| under the best matching pi per step (T, N, d): the
+    path difference of the agents as a set (a tie in a slot assignment may swap agents)."""
+    from scipy.optimize import linear_sum_assignment
+
+    worst = 0.0
+    for x, y in zip(a, b, strict=True):
+        cost = np.linalg.norm(x[:, None] - y[None], axis=-1)
+        r, c = linear_sum_assignment(cost)
+        worst = max(worst, float(cost[r, c].max()))
+    return worst
+
+
 def compare_plants() -> None:
     """Linear vs MuJoCo plant on example 1 and the trench (see the module docstring)."""
     from mjformation.scenario.load import load_scenario
@@ -112,12 +127,13 @@ def compare_plants() -> None:
     cases = [("hinf_example1", []), ("hinf_example1", ["obstacles=[]"]), ("hinf_example3", [])]
     head = (f"{'scene':<22s} {'plant':<16s} {'Phi(T)':>9s} {'max Phi':>9s} {'e(T)':>9s} "
             f"{'I exo':>10s} {'I applied':>10s} {'clearance':>9s} {'contacts':>8s} "
-            f"{'|v-u| mean':>10s} {'max |dp|':>9s}  events")
+            f"{'|v-u| mean':>10s} {'max |dp|':>9s} {'as sets':>9s} {'calm':>9s}  events")
     print(head)
     for scene, extra in cases:
         base = None
         sc0 = load_scenario(SCENES / f"{scene}.yaml", extra)
         kv = sc0.agents.velocity_gain
+        blend = float((sc0.automaton or {}).get("transition_time", 0.0))
         for plant, ov in (("linear", []), (f"mujoco kv={kv:g}", []),
                           ("mujoco kv=50", ["agents.velocity_gain=50.0"])):
             sc = load_scenario(SCENES / f"{scene}.yaml", extra + ov)
@@ -127,6 +143,14 @@ def compare_plants() -> None:
             if base is None:
                 base = tr
             dp = float(np.linalg.norm(tr.positions - base.positions, axis=-1).max())
+            dp_set = matched_difference(tr.positions, base.positions)
+            # outside the mode transitions (an event + the blend time + 1 s to settle), where a
+            # tie in the nearest slot assignment can send agents to different slots
+            calm = np.ones(len(tr.t), bool)
+            for e in base.events:
+                if not e.get("deferred"):
+                    calm &= ~((tr.t >= e["t"]) & (tr.t < e["t"] + blend + 1.0))
+            dp_calm = matched_difference(tr.positions[calm], base.positions[calm])
             lag = float(np.linalg.norm(tr.velocities[1:] - tr.commands, axis=-1).mean())
             ev = ", ".join(f"{e['label']} t={e['t']:.2f} x={tr.positions[e['step']].mean(0)[0]:.2f}"
                            for e in tr.events if not e.get("deferred"))
@@ -136,7 +160,8 @@ def compare_plants() -> None:
                   f"{h['disagreement']['max']:9.3g} {h['paper_formation_error']['final']:9.4f} "
                   f"{h['index'] or 0:10.4g} {h['index_applied'] or 0:10.4g} "
                   f"{'-' if clr is None else f'{clr:.4f}':>9s} "
-                  f"{m['contacts']['agent_obstacle']:8d} {lag:10.3g} {dp:9.3g}  {ev}")
+                  f"{m['contacts']['agent_obstacle']:8d} {lag:10.3g} {dp:9.3g} {dp_set:9.3g} "
+                  f"{dp_calm:9.3g}  {ev}")
 
 
 if __name__ == "__main__":

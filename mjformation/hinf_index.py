@@ -17,9 +17,10 @@ the current hybrid mode; ``slot = centre + offset``, so A_ij = offset_j - offset
   - ``exogenous`` (default): the obstacles' field per unit coefficient, without the cut-off,
     along the agents' path: w_i = sum_l hat_w_il with hat_w_il = (x_i - s_l)/|x_i - s_l|^3
     (eq. 25 with rho_il = 1 units^3/s for every l; for bulky obstacles the surface integral
-    (26) of that unit charge), evaluated at the positions the run visited. Eq. (25) reads w_i = sum_l rho_il hat_w_il, and (24) makes rho_il (rho
-    inside delta, 0 outside) the *coefficient*: rho and delta are the reaction (Remark III.2:
-    "intensity and range of reaction"), C_i rho_il the input weight, hat_w the disturbance;
+    (26) of that unit charge), evaluated at the positions the run visited. Eq. (25) reads
+    w_i = sum_l rho_il hat_w_il, and (24) makes rho_il (rho inside delta, 0 outside) the
+    *coefficient*: rho and delta are the reaction (Remark III.2: "intensity and range of
+    reaction"), C_i rho_il the input weight, hat_w the disturbance;
   - ``applied``: the obstacle-avoiding function as the controller applied it (before C),
     w_i = sum_l rho_il hat_w_il. Then I is the ratio of output to input energy of the closed
     loop, homogeneous of degree 0 in rho for a linear(ised) loop: it cannot grow with rho

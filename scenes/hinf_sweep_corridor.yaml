@@ -23,8 +23,8 @@ formation:
   offsets: [[-0.7071067811865476, 0.0], [0.0, 0.7071067811865476], [0.7071067811865476, 0.0], [0.0, -0.7071067811865476]]
 reference: {kind: straight, velocity: [0.5, 0.0], start: [0.0, 0.0], length: 100}
 obstacles:
-  - {kind: box, name: left, center: [7.0, 1.6], half_sizes: [2.0, 0.3]}
-  - {kind: box, name: right, center: [7.0, -1.6], half_sizes: [2.0, 0.3]}
+  - {kind: box, name: left, center: [7.0, 1.6], half_sizes: [2.0, 0.3], height: 0.5}
+  - {kind: box, name: right, center: [7.0, -1.6], half_sizes: [2.0, 0.3], height: 0.5}
 controller: hinf
 hinf:
   drift: reference

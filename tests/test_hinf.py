@@ -436,7 +436,7 @@ def test_example1_without_obstacles_converges(plant):
     from mjformation.sim.loop import run
 
     sc = load_scenario(SCENES / "hinf_example1.yaml",
-                       ["obstacles=[]", "hinf.drift=reference", "sim.duration=8.0"])
+                       ["obstacles=[]", "hinf.drift=reference", "sim.duration=6.0"])
     m = run(sc, plant=plant).metrics
     fe = m["formation_error"]
     assert fe["final"] < 0.01 * fe["initial"], fe
@@ -444,7 +444,7 @@ def test_example1_without_obstacles_converges(plant):
     assert m["contacts"]["agent_agent"] == 0
     # the paper's own drift: the shape converges (DF1) while the group moves away; e(t) (the
     # paper's Fig. 4 error) ends under 1 % of its initial value too
-    sc = load_scenario(SCENES / "hinf_example1.yaml", ["obstacles=[]", "sim.duration=8.0"])
+    sc = load_scenario(SCENES / "hinf_example1.yaml", ["obstacles=[]", "sim.duration=6.0"])
     m = run(sc, plant=plant).metrics
     h = m["hinf"]
     assert h["df1"]["converged"] and h["disagreement"]["final"] < 1e-3

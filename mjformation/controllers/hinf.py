@@ -450,14 +450,14 @@ class HinfController(Controller):
         hat_w is the obstacle-avoiding function with every coefficient rho_il = 1 [units^3/s]
         and no sensing cut-off (delta = inf), the same kernel otherwise (eq. 25 for points, the
         surface integral (26) of a unit charge, the agent radius when ``inflate``): the
-        exogenous disturbance of the index (13). It is evaluated after the run: at every step
-        when that is at most ``exact_pairs`` agent-charge terms, else on every ``stride``-th
-        step and at the midpoints between them; where the midpoint differs from
-        the linear interpolation by more than ``rtol`` (relative), every step of the interval
-        is evaluated, elsewhere the values are interpolated (the agents move smoothly, and a
-        bulky obstacle's untruncated field over the whole run costs N T K kernel terms).
-        Static obstacles are done in batches of about ``chunk`` agent-charge pairs; moving ones
-        step by step with the obstacles of the step.
+        exogenous disturbance of the index (13). It is evaluated after the run, not in the
+        control step: at every step when that is at most ``exact_pairs`` agent-charge terms;
+        otherwise on every ``stride``-th step and at the midpoints between them, every step of
+        an interval whose midpoint differs from the linear interpolation by more than ``rtol``
+        (relative) being evaluated too and the others interpolated (the agents move smoothly;
+        a bulky obstacle's untruncated field over a whole run costs N T K kernel terms).
+        Static obstacles go in batches of about ``chunk`` agent-charge pairs; moving ones step
+        by step with the obstacles of the step.
         """
         p = self.params
         T = self._steps
@@ -478,7 +478,7 @@ class HinfController(Controller):
             ks = ks[np.isnan(out[ks])]
             if not len(ks):
                 return
-            which = np.searchsorted(log_steps, ks, side="right") - 1
+            which = np.maximum(np.searchsorted(log_steps, ks, side="right") - 1, 0)
             fixed = ks[np.asarray(static)[which]]
             for a in range(0, len(fixed), per):
                 kk = fixed[a:a + per]

@@ -72,8 +72,15 @@ def offsets(cfg: FormationConfig, n: int, dim: int) -> np.ndarray:
 
 
 def nearest_assignment(positions: np.ndarray, slots: np.ndarray) -> np.ndarray:
-    """Permutation ``perm`` (N,) minimising sum_i ||positions[i] - slots[perm[i]]||^2."""
+    """Permutation ``perm`` (N,) minimising sum_i ||positions[i] - slots[perm[i]]||^2.
+
+    Costs are rounded to 1e-9 (relative to the largest) before assigning, so a symmetric shape
+    whose assignments tie is resolved the same way on both plants (round-off differences of
+    1e-7 between the linear and the MuJoCo plant would otherwise pick a mirrored order).
+    """
     cost = ((positions[:, None, :] - slots[None, :, :]) ** 2).sum(-1)
+    scale = max(float(cost.max()), 1e-300)
+    cost = np.round(cost / scale, 9)
     rows, cols = linear_sum_assignment(cost)
     perm = np.empty(len(positions), dtype=int)
     perm[rows] = cols

@@ -85,7 +85,8 @@ def render_replay(traj: Trajectory, scenario, obstacles: Sequence, path: Path,
             caption = f"{scenario.name} | {controller} | t = {t:6.1f} s"
             if mode:
                 caption += f" | mode: {mode}"
-            recorder.capture(data, traj.ref_positions[kk], traj.centre[kk], caption=caption,
+            # the follow camera tracks the agents (a drift-driven reference centre may not move)
+            recorder.capture(data, traj.ref_positions[kk], pos.mean(axis=0), caption=caption,
                              links=links)
     finally:
         frames = recorder.save(path)
