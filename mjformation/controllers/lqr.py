@@ -18,7 +18,6 @@ no clipping.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +35,8 @@ from mjformation.controllers.base import (
     SolveInfo,
 )
 
+_ANALYTIC = SolveInfo(status=ANALYTIC)  # shared, read-only: nothing to solve
+_SATURATED = SolveInfo(status=ANALYTIC, message="saturated")
 THESIS_A_AXIS = np.array([[1.0, 1.0], [0.0, 1.0]])
 THESIS_B_AXIS = np.array([[0.0], [1.0]])
 
@@ -88,6 +89,8 @@ class LqrController(Controller):
         # once so a step is two small matrix products.
         self.Kp_T = np.ascontiguousarray(self.K[:, :model.dim].T)
         self.Kv_T = np.ascontiguousarray(self.K[:, model.dim:].T)
+        self.add_feedforward = self.params.feedforward and not self.params.thesis
+        self.clip = not self.params.thesis
         # Thesis: the reference velocity is its per-step v (time-base mismatch reproduced).
         self.velocity_scale = setup.time_unit if self.params.thesis else 1.0
 
@@ -95,17 +98,13 @@ class LqrController(Controller):
         return float(np.max(np.abs(np.linalg.eigvals(self.A - self.B @ self.K))))
 
     def __call__(self, obs: Observation) -> Command:
-        t0 = time.perf_counter()
+        # The whole step is a few small array operations; flags were resolved in reset.
         ref = obs.reference
-        u = (ref.positions - obs.positions) @ self.Kp_T \
-            + (ref.velocities * self.velocity_scale - obs.velocities) @ self.Kv_T
-        if self.params.feedforward and not self.params.thesis:
-            u = u + ref.accelerations
-        violation = 0.0
-        if not self.params.thesis:
-            clipped = np.clip(u, -self.model.max_input, self.model.max_input)
-            violation = float(np.max(np.abs(u - clipped))) if u.size else 0.0
-            u = clipped
-        return Command(u=u, kind=ACCELERATION,
-                       info=SolveInfo(status=ANALYTIC, solve_time=time.perf_counter() - t0,
-                                      message="saturated" if violation > 0 else ""))
+        u = (ref.positions - obs.positions) @ self.Kp_T
+        u += (ref.velocities * self.velocity_scale - obs.velocities) @ self.Kv_T
+        if self.add_feedforward:
+            u += ref.accelerations
+        if self.clip and np.abs(u).max() > self.model.max_input:
+            np.clip(u, -self.model.max_input, self.model.max_input, out=u)
+            return Command(u=u, kind=ACCELERATION, info=_SATURATED)
+        return Command(u=u, kind=ACCELERATION, info=_ANALYTIC)

@@ -261,8 +261,10 @@ class Reference:
         acc_c = ddc / self.time_unit**2
         pos = c[:, None, :] + offs
         shape = offs.shape
-        vel = np.broadcast_to(vel_c[:, None, :], shape)
-        acc = np.broadcast_to(acc_c[:, None, :], shape)
+        # real (K, N, d) arrays, not broadcast views: per-step arithmetic on stride-0 views is
+        # several times slower, and these are read in every control step
+        vel = np.ascontiguousarray(np.broadcast_to(vel_c[:, None, :], shape))
+        acc = np.ascontiguousarray(np.broadcast_to(acc_c[:, None, :], shape))
         return [RefSample(positions=pos[k], velocities=vel[k], accelerations=acc[k],
                           centre=c[k], centre_velocity=vel_c[k], offsets=offs[k])
                 for k in range(len(tau))]
