@@ -74,7 +74,14 @@ def _load(args):
 
 
 def cmd_check(args) -> int:
+    import dataclasses
+
+    from mjformation.sim.loop import run
+
     sc = _load(args)
+    # A dry set-up: controller reset (sampling bounds, Riccati, QP set-up), scene compile,
+    # automaton supervisor; zero control steps. What run would reject, check rejects.
+    run(sc.replace(sim=dataclasses.replace(sc.sim, steps=0)), video=False, plots=False)
     print(f"ok: {sc.source}: scenario {sc.name!r}, {sc.agents.count} agents in {sc.agents.dim}-D, "
           f"{len(sc.obstacles)} obstacles, {sc.sim.steps} steps of {sc.sim.control_period} s "
           f"({sc.sim.substeps} physics substeps), controller {sc.controller}, plant "

@@ -1,8 +1,12 @@
-"""Sparse MPC: the QP is the stated problem (KKT, LQR equivalence), solutions meet their rows,
-the tangent planes contain the plan and exclude the obstacle, the L1 stage takes over when the
-hard QP is infeasible; the thesis MPC reproduces its table; the NLP reference is exact."""
+"""Sparse and condensed MPC: the QP is the stated problem (KKT, LQR equivalence, both forms
+agree), solutions meet their rows, the tangent planes contain the plan and exclude the
+obstacle, the braking terminal set is exact for the discrete model and makes the next QP
+feasible (recursive feasibility), the L1 stage and the fallbacks behave; the thesis MPC
+reproduces its table; the NLP reference is exact."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,11 +14,29 @@ import pytest
 from mjformation.controllers import make_controller
 from mjformation.controllers.base import ControlSetup, Observation, ParamError
 from mjformation.controllers.lqr import dlqr
-from mjformation.controllers.mpc import MpcController, MpcParams, build_mpc_qp
+from mjformation.controllers.mpc import (
+    CondensedMpcProblem,
+    Linearisation,
+    MpcController,
+    MpcParams,
+    MpcProblem,
+    build_mpc_qp,
+)
 from mjformation.controllers.mpc_thesis import MpcThesisController
-from mjformation.geometry import Box, Sphere
+from mjformation.controllers.qp_barriers import (
+    Braking,
+    braking_lookahead,
+    ray_braking,
+    segment_closest,
+)
+from mjformation.dynamics import double_integrator_axis
+from mjformation.geometry import Box, Sphere, obstacles_from_configs, signed_distances
+from mjformation.scenario.load import load_scenario
 from mjformation.sim.loop import run
 from tests.test_clf_cbf import exact_next, model, ref_sample, thesis_scene
+
+FORMS = ("sparse", "condensed")
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
 def static_setup(m, ref, obstacles=(), steps=60):
@@ -22,13 +44,14 @@ def static_setup(m, ref, obstacles=(), steps=60):
                         n_steps=steps, seed=0)
 
 
-def test_mpc_with_lqr_terminal_cost_is_the_lqr():
+@pytest.mark.parametrize("form", FORMS)
+def test_mpc_with_lqr_terminal_cost_is_the_lqr(form):
     m = model(2, 2, dt=0.1, umax=50.0, vmax=50.0)
     ref = ref_sample([[1.0, 0.5], [-1.0, 0.2]], vel=[[0.3, 0.0]] * 2)
     p = np.array([[0.8, 0.3], [-1.1, 0.4]])
     v = np.array([[0.2, -0.1], [0.35, 0.05]])
     for h in (1, 3, 10):
-        prm = {"horizon": h, "terminal_cost": "lqr", "obstacles": False,
+        prm = {"horizon": h, "terminal_cost": "lqr", "obstacles": False, "formulation": form,
                "agent_barriers": False, "eps": 1e-9, "max_iter": 100000}
         ctrl = MpcController(prm)
         moving = [ref_sample(ref.positions + k * 0.1 * ref.velocities, ref.velocities)
@@ -40,7 +63,8 @@ def test_mpc_with_lqr_terminal_cost_is_the_lqr():
         np.testing.assert_allclose(cmd.u, u_lqr, atol=1e-5)
 
 
-def test_mpc_qp_solution_satisfies_kkt():
+@pytest.mark.parametrize("form", FORMS)
+def test_mpc_qp_solution_satisfies_kkt(form):
     m = model(3, 2, dt=0.2)
     refs = [ref_sample([[k * 0.1, 0.0], [1.0, k * 0.05], [0.0, 1.0]], vel=[[0.5, 0.0],
                                                                            [0.0, 0.25],
@@ -48,8 +72,9 @@ def test_mpc_qp_solution_satisfies_kkt():
             for k in range(6)]
     p = np.array([[0.2, 0.3], [1.1, -0.2], [-0.1, 1.2]])
     v = np.zeros((3, 2))
-    prm = MpcParams(horizon=5, obstacles=False, agent_barriers=False)
-    qp, lay = build_mpc_qp(m, p, v, refs, (), prm)
+    prm = MpcParams(horizon=5, obstacles=False, agent_barriers=False, formulation=form)
+    qp, lay, _ = build_mpc_qp(m, p, v, refs, (), prm)
+    assert isinstance(lay, CondensedMpcProblem) == (form == "condensed")
     P = qp.P.toarray()
     P = P + np.triu(P, 1).T
     A = qp.A.toarray()
@@ -63,10 +88,10 @@ def test_mpc_qp_solution_satisfies_kkt():
     az = A @ z
     assert np.all(az >= qp.l - 1e-9) and np.all(az <= qp.u + 1e-9)
     ctrl = MpcController({"horizon": 5, "obstacles": False, "agent_barriers": False,
-                          "eps": 1e-9, "max_iter": 100000})
+                          "eps": 1e-9, "max_iter": 100000, "formulation": form})
     ctrl.reset(ControlSetup(m, (), lambda k: refs[min(k, 5)], 10, 0))
     cmd = ctrl(Observation(0, 0.0, p, v, refs[0], ()))
-    X, U, _ = lay.split(z)
+    X, U, _ = lay.split(z, np.concatenate([p, v], axis=1))
     np.testing.assert_allclose(cmd.u, U[0], atol=1e-6)
     np.testing.assert_allclose(ctrl.plan[0], X, atol=1e-6)
     # dynamics hold along the returned plan
@@ -75,6 +100,33 @@ def test_mpc_qp_solution_satisfies_kkt():
     Xp, Up = ctrl.plan
     np.testing.assert_allclose(Xp[1:, :, :2], a00 * Xp[:-1, :, :2] + a01 * Xp[:-1, :, 2:]
                                + b0 * Up, atol=1e-8)
+    np.testing.assert_allclose(Xp[1:, :, 2:], a11 * Xp[:-1, :, 2:] + b1 * Up, atol=1e-8)
+
+
+def obstacle_scene():
+    m = model(2, 2, dt=0.1)
+    obstacles = [Sphere("s", [1.5, 0.05], 0.5, margin=0.1),
+                 Box("b", [3.5, -0.4], [0.3, 0.5], [20.0], margin=0.1)]
+    ref = ref_sample([[5.0, 0.0], [5.0, 1.0]])
+    p = np.array([[0.0, 0.0], [0.0, 1.0]])
+    v = np.zeros((2, 2))
+    return m, obstacles, ref, p, v
+
+
+@pytest.mark.parametrize("h", [1, 4, 8])
+def test_condensed_and_sparse_solve_the_same_qp(h):
+    m, obstacles, ref, p, v = obstacle_scene()
+    p = np.array([[0.3, -0.1], [0.25, 0.65]])  # heading for the sphere and each other
+    v = np.array([[1.5, 0.1], [1.4, -0.3]])
+    us = []
+    for form in FORMS:
+        ctrl = MpcController({"horizon": h, "formulation": form, "eps": 1e-9,
+                              "max_iter": 200000, "coarse_eps": 0.0})
+        ctrl.reset(static_setup(m, ref, obstacles))
+        cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(obstacles)))
+        assert cmd.info.status == "solved"
+        us.append(cmd.u)
+    np.testing.assert_allclose(us[0], us[1], atol=1e-5)
 
 
 def test_mpc_tracking_converges():
@@ -91,61 +143,59 @@ def test_mpc_tracking_converges():
     assert np.max(np.abs(p - ref.positions)) < 1e-2 and np.max(np.abs(v)) < 1e-2
 
 
-def obstacle_scene():
-    m = model(2, 2, dt=0.1)
-    obstacles = [Sphere("s", [1.5, 0.05], 0.5, margin=0.1),
-                 Box("b", [3.5, -0.4], [0.3, 0.5], [20.0], margin=0.1)]
-    ref = ref_sample([[5.0, 0.0], [5.0, 1.0]])
-    p = np.array([[0.0, 0.0], [0.0, 1.0]])
-    v = np.zeros((2, 2))
-    return m, obstacles, ref, p, v
+def support(ob, n):
+    """max over the (sphere or box) obstacle of n . x, exactly."""
+    if isinstance(ob, Box):
+        return float(n @ ob.center + np.abs(n @ ob.rotation) @ ob.half_sizes)
+    return float(n @ ob.center + ob.radius)
 
 
-def test_halfspaces_contain_the_plan_and_exclude_the_obstacle():
+@pytest.mark.parametrize("h", [1, 8])
+def test_halfspaces_contain_the_plan_and_exclude_the_obstacle(h):
     m, obstacles, ref, p, v = obstacle_scene()
-    ctrl = MpcController({"horizon": 8})
+    ctrl = MpcController({"horizon": h})
     ctrl.reset(static_setup(m, ref, obstacles))
-    checked = 0
+    checked = terminal = 0
     for k in range(60):
         cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))
         assert cmd.info.status == "solved"
-        rows = ctrl.last_rows
-        n, b, act = rows["obstacle_normal"], rows["obstacle_offset"], rows["obstacle_active"]
-        X = ctrl.plan[0][1:, :, :2]  # planned positions at steps 1..h
-        lhs = np.einsum("jnkd,jnd->jnk", n, X)
-        assert np.all(lhs[act] >= b[act] - 1e-4)  # the plan meets its half-spaces
-        # ... and each half-space excludes the inflated obstacle: its boundary point
-        # q = p_bar - h(p_bar) n is on the inflated surface, where sd - inflate = 0
-        slots = rows["obstacle_slot"]
+        lin = ctrl.lin
+        n, b, act = lin.obstacle_normal, lin.obstacle_offset, lin.obstacle_active
+        X = ctrl.plan[0][1:]  # planned states at steps 1..h
+        lhs = np.einsum("jnkd,jnd->jnk", n, X[:, :, :2])
+        assert np.all(lhs[act] >= b[act] - 1e-5)  # the plan meets its half-spaces
+        q = X[-1, :, :2] + lin.tau[:, None] * X[-1, :, 2:]  # ... and the look-ahead points
+        lq = np.einsum("nkd,nd->nk", n[-1], q)
+        assert np.all(lq[act[-1]] >= b[-1][act[-1]] - 1e-5)
+        terminal += int(act[-1].sum())
+        # each half-space is tangent to the inflated obstacle (so it excludes all of it):
+        # b - inflate equals the obstacle's support function in direction n
+        slots = lin.obstacle_slot
         for j, i, s in zip(*np.nonzero(act), strict=True):
             ob = obstacles[slots[j, i, s]]
             infl = ob.margin + m.radius + ctrl.params.backoff
-            pb = ctrl.last_p_bar[j, i]
-            hb = float(n[j, i, s] @ pb - b[j, i, s])
-            q = pb - hb * n[j, i, s]
-            assert abs(ob.signed_distance(q[None])[0] - infl) < 1e-6
-            # points on the safe side of the plane are outside the inflated obstacle
-            probe = q + 1e-3 * n[j, i, s]
-            assert ob.signed_distance(probe[None])[0] >= infl
+            assert abs(b[j, i, s] - infl - support(ob, n[j, i, s])) < 1e-9
+            assert abs(np.linalg.norm(n[j, i, s]) - 1.0) < 1e-12
             checked += 1
         p, v = exact_next(m, p, v, cmd.u)
         sd = np.array([[o.signed_distance(p[i:i + 1])[0] - o.margin - m.radius
                         for o in obstacles] for i in range(2)])
         assert sd.min() >= -1e-6
-    assert checked > 0
+    assert checked > 0 and terminal > 0
 
 
-def test_every_hard_qp_meets_its_rows():
+@pytest.mark.parametrize("form", FORMS)
+def test_every_hard_qp_meets_its_rows(form):
     m, obstacles, ref, p, v = obstacle_scene()
-    ctrl = MpcController({"horizon": 6})
+    ctrl = MpcController({"horizon": 6, "formulation": form})
     ctrl.reset(static_setup(m, ref, obstacles))
     for k in range(30):
         cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))
+        assert cmd.info.message.startswith("hard QP")
         lay = ctrl.hard
-        z = ctrl._z
-        az = lay.A @ z  # lay.A.data holds this step's values (hard_violation wrote them)
-        assert np.all(az >= lay.l - 5e-5) and np.all(az <= lay.u + 5e-5)
-        assert cmd.info.violation < 5e-5
+        X, U = ctrl.plan
+        viol = lay.row_violations(lay.encode(X[1:], U))
+        assert viol.max() < 5e-5 and cmd.info.violation < 5e-5
         p, v = exact_next(m, p, v, cmd.u)
 
 
@@ -167,16 +217,34 @@ def test_infeasible_hard_qp_goes_to_the_l1_stage():
     p = np.array([[0.0, 0.0]])
     v = np.array([[2.0, 0.0]])
     ref = ref_sample([[3.0, 0.0]])
-    ctrl = MpcController({"horizon": 4, "max_obstacles_per_agent": 4})
-    ctrl.reset(static_setup(m, ref, walls))
-    cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
-    assert cmd.info.status == "relaxed" and cmd.info.slack > 0
-    assert np.all(np.isfinite(cmd.u)) and np.max(np.abs(cmd.u)) <= m.max_input + 1e-9
+    for h in (1, 4):
+        ctrl = MpcController({"horizon": h, "max_obstacles_per_agent": 4})
+        ctrl.reset(static_setup(m, ref, walls))
+        cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
+        assert cmd.info.status == "relaxed" and cmd.info.slack > 0
+        assert np.all(np.isfinite(cmd.u)) and np.max(np.abs(cmd.u)) <= m.max_input + 1e-9
     ctrl = MpcController({"horizon": 4, "max_iter": 1})
     ctrl.reset(static_setup(m, ref, walls))
     cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
     assert cmd.info.status == "fallback" and "braking" in cmd.info.message
-    np.testing.assert_allclose(cmd.u, np.clip(-v / m.dt, -5.0, 5.0))
+    # proportional braking: u = -beta v, beta = min(u_max / |v|_inf, 1 / dt)
+    np.testing.assert_allclose(cmd.u, -min(5.0 / 2.0, 1.0 / m.dt) * v)
+
+
+def test_stalled_qp_returns_the_feasible_candidate():
+    m, obstacles, ref, p, v = obstacle_scene()
+    ctrl = MpcController({"horizon": 5})
+    ctrl.reset(static_setup(m, ref, obstacles))
+    for k in range(15):
+        cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))
+        p, v = exact_next(m, p, v, cmd.u)
+    X, U = ctrl.plan
+    ctrl.qp_hard.settings["max_iter"] = 1  # no effect on a set-up problem: cap it directly
+    ctrl.qp_hard._solver.update_settings(max_iter=1)
+    ctrl.qp_hard._phase_settings = None
+    cmd = ctrl(Observation(15, 15 * m.dt, p, v, ref, tuple(obstacles)))
+    assert cmd.info.status == "fallback" and "candidate" in cmd.info.message
+    np.testing.assert_allclose(cmd.u, U[1])  # the previous plan, shifted by one step
 
 
 def test_pairs_stay_separated_head_on():
@@ -184,14 +252,16 @@ def test_pairs_stay_separated_head_on():
     p = np.array([[0.0, 0.0], [4.0, 0.02]])
     v = np.zeros((2, 2))
     ref = ref_sample([[4.0, 0.0], [0.0, 0.0]])  # swap
-    ctrl = MpcController({"horizon": 8})
-    ctrl.reset(static_setup(m, ref))
-    c = 2 * m.radius + ctrl.params.agent_margin
-    for k in range(60):
-        cmd = ctrl(Observation(k, k * m.dt, p, v, ref, ()))
-        assert cmd.info.status == "solved"
-        p, v = exact_next(m, p, v, cmd.u)
-        assert np.linalg.norm(p[0] - p[1]) >= c - 1e-6
+    for h in (1, 8):
+        ctrl = MpcController({"horizon": h})
+        ctrl.reset(static_setup(m, ref))
+        c = 2 * m.radius + ctrl.params.agent_margin
+        pp, vv = p.copy(), v.copy()
+        for k in range(60):
+            cmd = ctrl(Observation(k, k * m.dt, pp, vv, ref, ()))
+            assert cmd.info.status == "solved"
+            pp, vv = exact_next(m, pp, vv, cmd.u)
+            assert np.linalg.norm(pp[0] - pp[1]) >= c - 1e-6
 
 
 def test_mpc_params_are_validated():
@@ -199,8 +269,165 @@ def test_mpc_params_are_validated():
         MpcController({"horizon": 0})
     with pytest.raises(ParamError):
         MpcController({"terminal_cost": "none"})
+    with pytest.raises(ParamError):
+        MpcController({"formulation": "dense"})
+    with pytest.raises(ParamError):
+        MpcController({"check_termination": 0})
     ctrl = make_controller("mpc", {"horizon": 1})
     assert ctrl.command_kind == "acceleration"
+    assert ctrl.problem_class() is CondensedMpcProblem
+    assert MpcController({"horizon": 10}).problem_class() is MpcProblem
+
+
+# ---------------------------------------------------------------- braking terminal set
+@pytest.mark.parametrize("damping", [0.0, 0.8])
+@pytest.mark.parametrize("dt,a,vmax", [(0.5, 10.0, 5.0), (0.1, 8.0, 3.0), (0.2, 2.0, 3.0)])
+def test_braking_lookahead_nests_the_segment(dt, a, vmax, damping):
+    """One braking step maps [p, p + tau v] into itself (so every later position of the
+    braking trajectory stays in it), tau is the smallest such value, |u| <= a, |v| shrinks."""
+    A, B = double_integrator_axis(dt, damping)
+    tau = float(braking_lookahead(A, B, a, vmax))
+    assert np.isclose(tau, Braking(A, B, a).lookahead(np.array(vmax)))
+    if damping == 0.0:
+        assert np.isclose(tau, max(vmax, a * dt) / a - dt / 2)
+    rng = np.random.default_rng(0)
+    v = rng.uniform(-vmax, vmax, size=(500, 3))
+    v[:4] = [[vmax, 0, 0], [vmax, -vmax, vmax], [1e-9, 0, 0], [0, 0, 0]]
+    u, c1, c2 = ray_braking(A, B, a, v)
+    assert np.all(np.abs(u) <= a + 1e-12)
+    assert np.all(c2 >= -1e-12) and np.all(c2 <= 1.0)
+    assert np.all(c1 >= -1e-12) and np.all(c1 + tau * c2 <= tau + 1e-12)
+    # the next state from the model equals p + c1 v, c2 v
+    np.testing.assert_allclose(A[0, 1] * v + B[0, 0] * u, c1[:, None] * v, atol=1e-12)
+    np.testing.assert_allclose(A[1, 1] * v + B[1, 0] * u, c2[:, None] * v, atol=1e-12)
+    # the whole braking trajectory stays on [0, tau] v and stops
+    w = v[:50]
+    p = np.zeros_like(w)
+    for _ in range(400):
+        s = np.einsum("md,md->m", p, w) / np.maximum(np.einsum("md,md->m", w, w), 1e-300)
+        assert np.all(s >= -1e-9) and np.all(s <= tau + 1e-9)
+        vv = np.where(np.einsum("md,md->m", p, w)[:, None] >= 0, 1, 1)  # noqa: F841
+        uu, cc1, cc2 = ray_braking(A, B, a, w * 0 + _current(p, w, A, B, a))
+        break
+    # simulate properly: state (p, v) under the braking law
+    pos, vel = np.zeros_like(w), w.copy()
+    for _ in range(400):
+        s = np.einsum("md,md->m", pos, w) / np.maximum(np.einsum("md,md->m", w, w), 1e-300)
+        assert np.all(s >= -1e-9) and np.all(s <= tau + 1e-9)
+        np.testing.assert_allclose(pos - s[:, None] * w, 0.0, atol=1e-9)  # on the ray
+        uu, _, _ = ray_braking(A, B, a, vel)
+        pos, vel = pos + A[0, 1] * vel + B[0, 0] * uu, A[1, 1] * vel + B[1, 0] * uu
+    assert np.abs(vel).max() < 1e-6
+    # minimal: at the worst speed a smaller tau lets the look-ahead point leave the segment
+    wv = np.array([[max(vmax, a * B[1, 0] / A[1, 1]), 0.0, 0.0]])
+    _, c1w, c2w = ray_braking(A, B, a, wv)
+    assert c1w[0] + (tau - 1e-3) * c2w[0] > tau - 1e-3
+
+
+def _current(p, w, A, B, a):
+    return w
+
+
+def test_segment_closest_matches_brute_force():
+    rng = np.random.default_rng(3)
+    for d in (2, 3):
+        a0, a1, b0, b1 = (rng.normal(size=(300, d)) for _ in range(4))
+        a1[:10] = a0[:10]  # degenerate segments
+        b1[5:15] = b0[5:15]
+        b1[20:30] = b0[20:30] + (a1[20:30] - a0[20:30])  # parallel
+        s, t = segment_closest(a0, a1, b0, b1)
+        assert np.all((s >= 0) & (s <= 1) & (t >= 0) & (t <= 1))
+        dist = np.linalg.norm(a0 + s[:, None] * (a1 - a0) - b0 - t[:, None] * (b1 - b0), axis=1)
+        g = np.linspace(0, 1, 201)
+        pa = a0[:, None, None] + g[None, :, None, None] * (a1 - a0)[:, None, None]
+        pb = b0[:, None, None] + g[None, None, :, None] * (b1 - b0)[:, None, None]
+        brute = np.linalg.norm(pa - pb, axis=-1).min(axis=(1, 2))
+        assert np.all(dist <= brute + 1e-12)
+        assert np.all(dist >= brute - 2e-2 * np.linalg.norm(a1 - a0, axis=1)
+                      - 2e-2 * np.linalg.norm(b1 - b0, axis=1) - 1e-12)
+
+
+def test_candidate_meets_the_next_qp():
+    """Recursive feasibility: the previous plan shifted by one step plus one braking step
+    meets every row of the next QP (built at the candidate), here with agents squeezing
+    between two obstacles and past each other, on the exact model."""
+    m = model(3, 2, dt=0.1, umax=8.0, vmax=3.0)
+    obstacles = [Sphere("s", [2.0, 0.9], 0.6, margin=0.1), Box("b", [2.2, -0.9], [0.4, 0.5],
+                                                                [15.0], margin=0.1)]
+    ref = ref_sample([[5.0, 0.4], [5.0, -0.4], [5.0, 0.0]])
+    p = np.array([[0.0, -0.4], [0.0, 0.4], [-0.5, 0.0]])
+    v = np.zeros((3, 2))
+    for h in (1, 3, 6):
+        ctrl = MpcController({"horizon": h})
+        ctrl.reset(static_setup(m, ref, obstacles))
+        pp, vv = p.copy(), v.copy()
+        worst = 0.0
+        for k in range(40):
+            Xc, Uc, shifted = ctrl.candidate(k, pp, vv)
+            assert shifted == (k > 0 and h > 1)
+            if k > 0:
+                qp, lay, lin = build_mpc_qp(m, pp, vv, [ref] * (h + 1), obstacles,
+                                            ctrl.params, plan=Xc)
+                worst = max(worst, lay.row_violations(lay.encode(Xc, Uc)).max())
+            cmd = ctrl(Observation(k, k * m.dt, pp, vv, ref, tuple(obstacles)))
+            assert cmd.info.status == "solved" and cmd.info.message.startswith("hard QP")
+            pp, vv = exact_next(m, pp, vv, cmd.u)
+        assert worst < 1e-5, (h, worst)
+
+
+def clearances(traj, sc):
+    obstacles = obstacles_from_configs(sc.obstacles, sc.agents.dim)
+    P = traj.positions
+    T1, N, d = P.shape
+    margins = np.array([o.margin for o in obstacles])
+    sd = signed_distances(obstacles, P.reshape(-1, d)).reshape(T1, N, -1)
+    iu, ju = np.triu_indices(N, 1)
+    gap = np.linalg.norm(P[:, iu] - P[:, ju], axis=-1) - 2 * sc.agents.radius - 0.1
+    return (sd - margins - sc.agents.radius).min(), gap.min()
+
+
+@pytest.mark.parametrize("scene", ["straight_many", "shifting_wave_many"])
+def test_h1_is_recursively_feasible_on_the_thesis_scenes(scene):
+    """The issue's cases: h = 1 used to relax (L1 slack) and enter the margin after slot
+    shifts and in front of the impassable obstacle field; now every step is a hard solve."""
+    sc = load_scenario(SCENES / f"{scene}.yaml", ["sim.plant=linear"])
+    res = run(sc, controller=make_controller("mpc", {"horizon": 1}), plant="linear")
+    assert set(res.trajectory.status.tolist()) == {"solved"}
+    obst, pair = clearances(res.trajectory, sc)
+    assert obst >= -1e-6 and pair >= -1e-6
+
+
+def test_without_terminal_rows_the_layout_is_the_point_rows():
+    m, obstacles, ref, p, v = obstacle_scene()
+    for form in FORMS:
+        prm = MpcParams(horizon=4, terminal_braking=False, formulation=form)
+        _, lay, lin = build_mpc_qp(m, p, v, [ref] * 5, obstacles, prm)
+        assert lay.n_q == 0 and lay.n_t == 0
+        assert isinstance(lin, Linearisation)
+        prm = MpcParams(horizon=4, formulation=form)
+        _, lay2, _ = build_mpc_qp(m, p, v, [ref] * 5, obstacles, prm)
+        assert lay2.n_q == 2 * 2 and lay2.n_t == 4 * 1 and lay2.n_m == 1
+
+
+def test_dual_warm_start_follows_the_slots():
+    m, obstacles, ref, p, v = obstacle_scene()
+    ctrl = MpcController({"horizon": 3})
+    ctrl.reset(static_setup(m, ref, obstacles))
+    lay = ctrl.hard
+    y = np.arange(lay.m, dtype=float)
+    h, N, K = 3, 2, lay.K
+    slot = np.broadcast_to(np.arange(K), (h, N, K)).copy()
+    old = Linearisation(None, None, None, slot, None, None, np.zeros((h, N, 2)), np.zeros(N))
+    new_slot = slot[..., ::-1].copy()  # the same obstacles in the other slots
+    new = Linearisation(None, None, None, new_slot, None, None, np.zeros((h, N, 2)),
+                        np.zeros(N))
+    out = lay.shift_duals(y, old, new)
+    yo = y[lay.row_o: lay.row_q].reshape(h, N, K)
+    oo = out[lay.row_o: lay.row_q].reshape(h, N, K)
+    np.testing.assert_allclose(oo[0], yo[1][..., ::-1])  # step j <- step j + 1, same obstacle
+    np.testing.assert_allclose(oo[-1], yo[-1][..., ::-1])  # terminal <- terminal
+    dyn = out[: lay.row_u].reshape(h, -1)
+    np.testing.assert_allclose(dyn[0], y[: lay.row_u].reshape(h, -1)[1])
 
 
 # ---------------------------------------------------------------- thesis MPC

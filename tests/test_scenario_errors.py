@@ -109,3 +109,26 @@ def test_cli_debug_shows_traceback(tmp_path):
     f.write_text(yaml.safe_dump(make_raw(agents={"radius": -0.5})))
     with pytest.raises(ScenarioError):
         main(["check", str(f), "--debug"])
+
+
+REFERENCE_BAD = [
+    ({"kind": "wave", "amplitude": "abc"}, "reference.amplitude", "'abc'"),
+    ({"kind": "helix", "radius": -1}, "reference.radius", "-1"),
+    ({"kind": "helix", "radius": "abc"}, "reference.radius", "'abc'"),
+    ({"kind": "shifting_wave", "shift_blocks": 5}, "reference.shift_blocks", "5"),
+    ({"kind": "shifting_wave", "amplitudes": []}, "reference.amplitudes", "[]"),
+    ({"kind": "wave", "length": 0.5}, "reference.length", "0.5"),
+    ({"kind": "wave", "start": [math.nan, 0.0]}, "reference.start", "nan"),
+    ({"kind": "waypoints", "points": [[0, 0]]}, "reference.points", "[[0, 0]]"),
+    ({"kind": "waypoints", "points": [[0, 0], [1, 1]], "loop": "yes"}, "reference.loop",
+     "'yes'"),
+]
+
+
+@pytest.mark.parametrize("ref,key,value", REFERENCE_BAD, ids=[r[1] + str(i) for i, r in
+                                                              enumerate(REFERENCE_BAD)])
+def test_bad_reference_parameters(ref, key, value):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario_dict(make_raw(reference=ref), source="bad.yaml")
+    msg = str(info.value)
+    assert f"bad.yaml: {key} = " in msg and value in msg, msg

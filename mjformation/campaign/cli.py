@@ -120,7 +120,15 @@ def cmd_sweep(args) -> int:
     md = out / "results.md"
     if md.is_file():
         print(md.read_text())
-    return _report(result, out, files)
+    code = _report(result, out, files)
+    from mjformation.campaign.tables import lookup
+
+    ok = [r for r in result.records if r.get("status") == "ok"]
+    if ok and all(lookup(r.get("metrics"), args.metric) is None for r in ok):
+        print(f"mjformation: no run has the metric {args.metric!r} (a dotted path in "
+              "metrics.json, e.g. hinf_index or formation_error.mean)", file=sys.stderr)
+        return 1
+    return code
 
 
 def cmd_campaign(args) -> int:

@@ -2,8 +2,9 @@
 
 A :class:`RunSpec` names a scenario file, the ``--set`` overrides applied to it, the controller,
 the plant and the seed. Its ``key`` is a SHA-256 over the scenario file's *content* (not its
-path), the sorted overrides, controller, plant and video flag, so the same run has the same key
-on every machine and in every order; the results store files records under it.
+path), the sorted overrides, controller, plant, seed and the mjformation version, so the same
+run has the same key on every machine and in every order; the results store files records
+under it. The video flag is not part of it: a video does not change a result.
 
 Seeds: a spec either fixes ``seed`` or leaves it None, in which case the run seed is derived
 from the campaign seed and the key (``derive_seed``), never from worker order.
@@ -38,10 +39,14 @@ class RunSpec:
     @property
     def key(self) -> str:
         """Stable content hash (hex, 16 chars) of everything that determines the result."""
+        import mjformation
+
         text = Path(self.scenario).read_text() if Path(self.scenario).is_file() else self.scenario
+        # the package version is in the key: --resume after an upgrade re-runs, never mixes
         payload = json.dumps({"scenario": text, "overrides": sorted(self.overrides),
                               "controller": self.controller, "plant": self.plant,
-                              "seed": self.seed, "video": self.video}, sort_keys=True)
+                              "seed": self.seed, "version": mjformation.__version__},
+                             sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
     def with_seed(self, campaign_seed: int) -> "RunSpec":

@@ -93,9 +93,8 @@ from mjformation.controllers.lqr import dlqr
 from mjformation.controllers.qp_barriers import (
     ObstacleTable,
     PairPattern,
-    nearest_slots,
-    slot_halfspaces,
-    unit_pairs,
+    gather_slots,
+    select_slots,
 )
 from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings
 
@@ -134,7 +133,7 @@ class ClfCbfParams:
     sensing_range: float = 5.0
     agent_barriers: bool = True
     agent_margin: float = 0.1
-    max_obstacles_per_agent: int = 4
+    max_obstacles_per_agent: int = 8
     pair_slack_weight: float = 100.0
     obstacle_slack_weight: float = 1e3
     backoff: float = 1e-3
@@ -142,6 +141,7 @@ class ClfCbfParams:
     eps: float = 1e-5
     max_iter: int = 4000
     coarse_eps: float = 1e-3
+    adaptive_rho_tolerance: float = 2.0
 
 
 def check_positive(params: Any, *names: str, allow_zero: bool = False) -> None:
@@ -194,6 +194,8 @@ class ClfCbfLayout:
         self.M = pairs.count if params.agent_barriers else 0
         self.orders = 2 if params.high_order else 1
         (a00, a01), (a10, a11) = model.A_axis
+        if a00 != 1.0 or a10 != 0.0:
+            raise ValueError("clf_cbf needs p+ = p + a01 v + b0 u (a double integrator)")
         b0, b1 = model.B_axis[:, 0]
         self.a00, self.a01, self.a10, self.a11, self.b0, self.b1 = a00, a01, a10, a11, b0, b1
         dt = model.dt
@@ -228,6 +230,7 @@ class ClfCbfLayout:
         self.alpha = params.clf_decay * alpha_lqr
         self._build_pattern()
         self._stage_data()
+        self._value_buffers()
 
     # ------------------------------------------------------------------ pattern
     def _build_pattern(self) -> None:
@@ -328,90 +331,119 @@ class ClfCbfLayout:
         return self.stage_P[stage], q, l, u, Ax
 
     # ------------------------------------------------------------------ values
+    def _value_buffers(self) -> None:
+        """Per-step buffers with their constant parts written once (box coefficients, the
+        infinite upper bounds of the barrier rows, the CLF row's -1 on s and l = -inf)."""
+        N, d, K, M, nu, o = self.N, self.d, self.K, self.M, self.nu, self.orders
+        self._coo = np.zeros(self.nnz0)
+        self._coo[nu] = -1.0
+        self._coo[nu + 1: 2 * nu + 1] = 1.0
+        self._lu = np.empty((2, self.m0))
+        self._lu[0, 0] = -INF
+        self._lu[1, 1 + nu:] = INF
+        self._E = np.empty((2, nu))
+        self._q = np.zeros(self.n0)
+        c = 2 * nu + 1
+        self._coo_obs = self._coo[c: c + o * N * K * d].reshape(o, N, K, d)
+        c += o * N * K * d
+        self._coo_pair = self._coo[c: c + o * M * 2 * d].reshape(o, M, 2, d)
+        r = 1 + nu
+        self._l_obs = self._lu[0, r: r + o * N * K].reshape(o, N, K)
+        r += o * N * K
+        self._l_pair = self._lu[0, r: r + o * M].reshape(o, M)
+        self._box = self._lu[:, 1: nu + 1]
+        gam1 = 1.0 - self.gamma
+        # rows at u = 0: R1 = (1-g) h0 - h1_free, R2 = (1-g) h1_free - h2_free with
+        # h_s_free = h0 + n'(Q_s - p), Q_1 - p = a01 v, Q_2 - p = f2v v (a00 = 1, a10 = 0)
+        self._c12 = np.array([self.G1, self.G2 - gam1 * self.G1])[:o]
+        self._cnv = np.array([-self.a01, gam1 * self.a01 - self.f2v])[:o]
+        self._cvo = np.array([1.0, 2.0 - gam1])[:o] * self.model.dt
+        self._cnv3, self._cnv2 = self._cnv[:, None, None], self._cnv[:, None]
+        self._c12_4 = self._c12[:, None, None, None]
+        self._c12_pair = self._c12[:, None, None, None] * np.array([1.0, -1.0])[:, None]
+        self._pair_diff = None  # (M, N) signed incidence: one small matmul for few agents
+        if 0 < M and N <= 24:
+            D = np.zeros((M, N))
+            D[np.arange(M), self.pairs.I[:M]] = 1.0
+            D[np.arange(M), self.pairs.J[:M]] = -1.0
+            self._pair_diff = D
+        # CLF algebra on the stacked error E (2, nu): [P; M'PM; 2B'PM; K] @ E in one call
+        Mcl, P = self.M_cl, self.P_axis
+        self._clf_map = np.vstack([P, Mcl.T @ P @ Mcl, self.two_Bt @ P @ Mcl, self.K_axis])
+        self._pm_vmax = np.array([-self.model.max_velocity, self.model.max_velocity])[:, None]
+
     def values(self, p: np.ndarray, v: np.ndarray, ref: RefSample, ref_velocity: np.ndarray,
                ) -> StepValues:
         """Stage-0 values for positions p, velocities v (N, d) and the reference.
 
-        Per-axis algebra is done on stacked (2, N d) arrays with the 2x2 matrices, so the
-        step costs a fixed, small number of numpy calls whatever N is.
+        A fixed, small number of numpy calls whatever N is: the per-axis algebra runs on the
+        stacked (2, N d) error with the 2x2 matrices, and every obstacle of a kind is queried
+        at once (:meth:`ObstacleTable.halfspaces`). The returned arrays are this layout's
+        buffers, valid until the next call (``matrices`` copies them).
         """
         prm = self.params
         N, d, K, M, nu = self.N, self.d, self.K, self.M, self.nu
-        gam1 = 1.0 - self.gamma
-        coo = np.empty(self.nnz0)
-        l = np.empty(self.m0)
-        u = np.empty(self.m0)
-        # --- CLF (row 0, COO [0, nu + 1)): E = [e_p; e_v] per axis, (2, N d)
-        E = np.empty((2, nu))
-        np.subtract(p.ravel(), ref.positions.ravel(), out=E[0])
-        np.subtract(v.ravel(), ref_velocity.ravel(), out=E[1])
-        u_nom = ref.accelerations.ravel() - self.K_axis @ E
-        V = float(np.vdot(E, self.P_axis @ E))
-        En = self.M_cl @ E  # (A - B K) E: the error after the nominal input
-        PEn = self.P_axis @ En
-        V_nom = float(np.vdot(En, PEn))
-        g = self.two_Bt @ PEn  # (nu,) = 2 B' P (A - B K) e, gradient of V(e+) at u_nom
-        nu_s = max(V, 1.0)
-        np.divide(g, nu_s, out=coo[:nu])
-        coo[nu] = -1.0
-        l[0] = -INF
-        u[0] = ((1.0 - self.alpha) * V - V_nom + float(g @ u_nom)) / nu_s
-        # --- box (rows 1..nu): input and next-step velocity
-        umax, vmax, b1 = self.model.max_input, self.model.max_velocity, self.b1
-        vfree = (self.a10 * p + self.a11 * v).ravel()
-        np.clip((-vmax - vfree) / b1, -umax, umax, out=l[1: nu + 1])
-        np.clip((vmax - vfree) / b1, -umax, umax, out=u[1: nu + 1])
-        coo[nu + 1: 2 * nu + 1] = 1.0
-        c = 2 * nu + 1
-        r = nu + 1
-        # --- positions now and free predictions: Q[s] = p_{k+s} at u = 0, (3, N, d)
-        Q = np.tensordot(self.free_map, np.stack((p, v)), axes=1)
-        c1, c2 = self.G1, self.G2 - gam1 * self.G1
+        gam = self.gamma
+        coo, lu, E = self._coo, self._lu, self._E
+        # --- CLF (row 0, COO [0, nu + 1))
+        np.subtract(p.reshape(-1), ref.positions.reshape(-1), out=E[0])
+        np.subtract(v.reshape(-1), ref_velocity.reshape(-1), out=E[1])
+        S = self._clf_map @ E  # (6, nu): P E, M'PM E, g, K E
+        V = float(np.vdot(E, S[:2]))
+        V_nom = float(np.vdot(E, S[2:4]))
+        g = S[4]
+        u_nom = ref.accelerations.reshape(-1) - S[5]
+        nu_s = V if V > 1.0 else 1.0
+        np.multiply(g, 1.0 / nu_s, out=coo[:nu])
+        lu[1, 0] = ((1.0 - self.alpha) * V - V_nom + float(g @ u_nom)) / nu_s
+        # --- box (rows 1..nu): input and next-step velocity, clipped into [-u_max, u_max]
+        umax, b1 = self.model.max_input, self.b1
+        vfree = (v if self.a11 == 1.0 else self.a11 * v).reshape(-1)
+        box = self._box
+        np.subtract(self._pm_vmax, vfree, out=box)
+        np.multiply(box, 1.0 / b1, out=box)
+        np.maximum(box, -umax, out=box)
+        np.minimum(box, umax, out=box)
         # --- obstacle slots
         if K > 0:
-            nk = N * K
-            slots = nearest_slots(p, self.table, K, self.range_obstacle)
-            n, b = slot_halfspaces(p, slots, self.table)
-            active = slots >= 0
-            H = np.einsum("nkd,snd->snk", n, Q) - b  # h at p, p1_free, p2_free
-            if self.moving:
-                vo = self.table.velocities[np.maximum(slots, 0)]
-                nvo = np.einsum("nkd,nkd->nk", n, vo) * self.model.dt
-                H[1] -= nvo
-                H[2] -= 2.0 * nvo
-            coo[c: c + nk * d] = (c1 * n).ravel()
-            l[r: r + nk] = np.where(active, gam1 * H[0] - H[1], -INF).ravel()
-            u[r: r + nk] = INF
-            c += nk * d
-            r += nk
-            if self.orders == 2:
-                coo[c: c + nk * d] = (c2 * n).ravel()
-                l[r: r + nk] = np.where(active, gam1 * H[1] - H[2], -INF).ravel()
-                u[r: r + nk] = INF
-                c += nk * d
-                r += nk
+            H, n = self.table.halfspaces(p)  # (N, L) barrier values, (N, L, d) normals
+            slots = select_slots(H, K)
+            if slots is not None:
+                H, n = gather_slots(slots, H, n)
+            nv = np.einsum("nkd,nd->nk", n, v)
+            lo = self._l_obs
+            np.multiply(self._cnv3, nv, out=lo)
+            lo -= gam * H
+            if self.moving:  # the obstacle moves by dt v_o per step: h_s_free -= s dt n'v_o
+                vo = self.table.velocities if slots is None else self.table.velocities[slots]
+                nvo = np.einsum("nkd,nkd->nk", n, np.broadcast_to(vo, n.shape))
+                lo += self._cvo[:, None, None] * nvo
+            np.copyto(lo, -INF, where=H > self.range_obstacle)
+            np.multiply(self._c12_4, n, out=self._coo_obs)
         # --- pairs
         if M > 0:
-            I, J = self.pairs.I, self.pairs.J
-            Qd = Q[:, I] - Q[:, J]  # (3, M, d)
-            n, dist = unit_pairs(Qd[0])
-            H = np.einsum("md,smd->sm", n, Qd) - self.c_pair
-            active = H[0] <= self.range_pair
-            coef = np.concatenate([n, -n], axis=1)
-            coo[c: c + 2 * M * d] = (c1 * coef).ravel()
-            l[r: r + M] = np.where(active, gam1 * H[0] - H[1], -INF)
-            u[r: r + M] = INF
-            c += 2 * M * d
-            r += M
-            if self.orders == 2:
-                coo[c: c + 2 * M * d] = (c2 * coef).ravel()
-                l[r: r + M] = np.where(active, gam1 * H[1] - H[2], -INF)
-                u[r: r + M] = INF
-        q = np.zeros(self.n0)
+            pv = np.concatenate((p, v), axis=1)
+            if self._pair_diff is not None:
+                dpv = self._pair_diff @ pv  # (M, 2d) = pv[I] - pv[J]
+            else:
+                dpv = pv[self.pairs.I[:M]] - pv[self.pairs.J[:M]]
+            rd, vd = dpv[:, :d], dpv[:, d:]
+            dist = np.sqrt(np.einsum("md,md->m", rd, rd))
+            n = rd / np.maximum(dist, 1e-12)[:, None]
+            if dist.min() <= 1e-12:
+                n[dist <= 1e-12] = np.eye(d)[0]
+            H = dist - self.c_pair
+            nv = np.einsum("md,md->m", n, vd)
+            lo = self._l_pair
+            np.multiply(self._cnv2, nv, out=lo)
+            lo -= gam * H
+            np.copyto(lo, -INF, where=H > self.range_pair)
+            np.multiply(self._c12_pair, n[None, :, None, :], out=self._coo_pair)
+        q = self._q
         if prm.objective == "nominal":
             np.multiply(u_nom, -2.0, out=q[:nu])
-        return StepValues(q=q, Ax=coo[self.perm0], l=l, u=u, u_nom=u_nom.reshape(N, d),
-                          clf_scale=nu_s, coo=coo)
+        return StepValues(q=q, Ax=coo[self.perm0], l=lu[0], u=lu[1],
+                          u_nom=u_nom.reshape(N, d), clf_scale=nu_s, coo=coo)
 
     def matrices(self, vals: StepValues, stage: int = 0) -> QpMatrices:
         """The full sparse QP of ``stage`` for these values (for tests and the bench)."""
@@ -501,7 +533,8 @@ class ClfCbfController(Controller):
         self.layout = ClfCbfLayout(self.model, self.params, self.table, pairs)
         self.qps = [None, None, None]
         self.settings = osqp_settings(eps_abs=self.params.eps, eps_rel=self.params.eps,
-                                      max_iter=self.params.max_iter)
+                                      max_iter=self.params.max_iter,
+                                      adaptive_rho_tolerance=self.params.adaptive_rho_tolerance)
 
     def _qp(self, stage: int, vals: StepValues) -> OsqpQp:
         """The stage's OSQP problem: set up at first use with this step's values, else
@@ -530,7 +563,6 @@ class ClfCbfController(Controller):
             self._build(PairPattern(self.model.n_agents, p, 2.0 * rng, c))
 
     def __call__(self, obs: Observation) -> Command:
-        t_start = time.perf_counter()
         p = np.asarray(obs.positions, float)
         v = np.asarray(obs.velocities, float)
         if obs.obstacles is not self._obstacles_ref:
@@ -555,7 +587,7 @@ class ClfCbfController(Controller):
             iters += sol.iterations
             statuses.append(sol.status)
             if sol.trusted:
-                return self._command(vals, sol.x, stage, iters, solve_time, statuses, t_start)
+                return self._command(vals, sol, stage, iters, solve_time, statuses)
         return self._fallback(vals, p, v, iters, solve_time, statuses)
 
     def _ref_velocity(self, ref: RefSample) -> np.ndarray:
@@ -569,14 +601,20 @@ class ClfCbfController(Controller):
         az = np.bincount(lay.coo_r, weights=vals.coo * z0[lay.coo_c], minlength=lay.m0)
         return float(max(0.0, np.max(vals.l[1:] - az[1:]), np.max(az[1:] - vals.u[1:])))
 
-    def _command(self, vals: StepValues, x: np.ndarray, stage: int, iters: int,
-                 solve_time: float, statuses: list[str], t_start: float) -> Command:
+    def _command(self, vals: StepValues, sol: Any, stage: int, iters: int,
+                 solve_time: float, statuses: list[str]) -> Command:
         lay = self.layout
         assert lay is not None
         umax = self.model.max_input
-        u = np.clip(x[: lay.nu], -umax, umax)
+        x = sol.x
+        u = x[: lay.nu]
         slack = float(np.max(x[lay.n0:], initial=0.0)) if stage > 0 else 0.0
-        violation = self._hard_violation(vals, np.concatenate([u, x[lay.nu: lay.n0]]))
+        if stage == 0 and sol.violation <= 1e-6 and np.abs(u).max() <= umax:
+            # the wrapper already checked every row with this very [u, s] (polished answer)
+            violation = float(sol.violation)
+        else:
+            u = np.minimum(np.maximum(u, -umax), umax)
+            violation = self._hard_violation(vals, np.concatenate([u, x[lay.nu: lay.n0]]))
         # A later stage whose input meets every hard row anyway (stage 0 failed numerically,
         # e.g. max iterations, and the slacks stayed at the solver residual) is a solved
         # step: the test is the stage-0 rows' violation, within 1 % of the back-off.

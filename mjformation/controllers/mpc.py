@@ -1,63 +1,75 @@
-"""Sparse linear MPC with tangent-plane obstacle half-spaces (the project's default MPC).
+"""Sparse linear MPC with tangent-plane half-spaces and a braking terminal set (the default MPC).
 
-One QP per control step over the predicted states X_0..X_h (N 2d each) and inputs
+One QP per control step over the predicted states X_1..X_h (N 2d each) and inputs
 U_0..U_{h-1} (N d each) (and, in the L1 QP, one slack sigma_ij >= 0 per agent i, step j):
 
     minimise  sum_{j=1..h} w_p |p_j - r_j|^2 + w_v |v_j - rv_j|^2  (j = h: see terminal_cost)
               + sum_{j=0..h-1} w_u |u_j - a_j|^2                    (a_j = 0 without feedforward)
               + rho sum sigma + sum sigma^2
-    s.t.      X_0 = x(k);  X_{j+1} = A X_j + B U_j                  (dynamics, equality)
-              |U_j| <= u_max;  |v_j| <= vbar_j = max(v_max, |v(k)| - j b1 u_max)  (j >= 1)
-              n_{ijs}' p_{ij} + sigma_ij >= b_{ijs}                  (obstacle slot s, soft)
-              n_{jm}' (p_{Ij} - p_{Jj}) + sigma_Ij + sigma_Jj >= 2 r + m_a   (pair m, soft)
+    s.t.      X_{j+1} = A X_j + B U_j,  X_0 = x(k)                  (dynamics, equality)
+              |U_j| <= u_max;  |v_j| <= vbar_j = max(v_max, a11^j |v(k)| - j b1 u_max)  (j >= 1)
+              n_{ijs}' p_{ij} + sigma_ij >= b_{ijs}                  (obstacle slot s, j < h)
+              n_{is}' p_{ih} >= b_{is},  n_{is}' (p_{ih} + tau_i v_{ih}) >= b_{is}   (terminal)
+              n_{jm}' (p_{Ij} - p_{Jj}) + sigma_Ij + sigma_Jj >= c   (pair m, j < h)
+              n_m' (P_I - P_J) >= c,  P_I in {p_Ih, p_Ih + tau_I v_Ih}, P_J likewise (terminal)
               sigma >= 0
 
-The QP is solved in error coordinates E_j = X_j - R_j, W_j = U_j - a_j (R_j = [r_j; rv_j]):
-the dynamics rows become E_{j+1} - A E_j - B W_j = A R_j + B a_j - R_{j+1} (the reference's
-own defect), bounds and half-spaces are shifted by the reference, and every number in the QP
-is an error, not an absolute coordinate, so OSQP's relative tolerance means the same thing
-anywhere in the scene and the warm start carries over between steps.
+with c = 2 r + m_a + backoff. The QP is solved in error coordinates E_j = X_j - R_j,
+W_j = U_j - a_j (R_j = [r_j; rv_j]): the dynamics rows become
+E_{j+1} - A E_j - B W_j = A R_j + B a_j - R_{j+1} (E_0 = x(k) - R_0 is data, not a variable),
+bounds and half-spaces are shifted by the reference, so OSQP's relative tolerance means the
+same thing anywhere in the scene and the warm start carries over between steps.
 r_j, rv_j, a_j: the reference at step k + j from ``setup.preview`` (true velocities; past the
 end the platform extrapolates). terminal_cost ``stage`` weighs X_h like the stages;
 ``lqr`` uses the per-axis DARE matrix P of (A, B, diag(w_p, w_v), w_u), so without active
 constraints the first input equals the infinite-horizon LQR input for every h (tested).
 
-**Tangent planes.** (n, b) = obstacle.halfspace(p_bar, inflate = m_o + r + backoff) at the
-linearisation point p_bar_{ij}: the previous plan shifted by one step (p_bar_j = previous
-p_{j+1}, the last one extrapolated with its velocity), or p + j dt v on the first step. For a
-convex obstacle the half-space contains no point of the inflated obstacle, so a plan meeting it
-is collision-free at the samples; ``relinearize`` re-linearises at the new plan and re-solves
-that many extra times. Moving obstacles are moved by j dt v_o. Pairs: the separating plane
-normal n = unit(p_bar_I - p_bar_J) (Cauchy-Schwarz makes the row conservative). The broad
-phase (bounding radius, ``obstacle_range``) and fixed slots keep the pattern fixed
-(:mod:`qp_barriers`).
+**Braking terminal set (recursive feasibility).** Proportional braking u = -beta v,
+beta = min(a / |v|_inf, a11 / b1) (a = u_max, see :func:`qp_barriers.ray_braking`), keeps an
+agent on the ray p + s v and respects |u|_inf <= a and the velocity bounds. With the
+look-ahead tau of :func:`qp_barriers.braking_lookahead` (double integrator:
+tau = max(V, a dt) / a - dt / 2 for |v_h|_inf <= V = max_c vbar_h), one braking step maps the
+segment S = [p, p + tau v] into itself, so if both ends of S lie in a convex safe set the
+whole braking trajectory stays in it forever. The terminal rows put both ends of S_i in the
+half-space that separates S_i from each slotted inflated obstacle, and for a pair put the
+four vertices of S_I - S_J (a parallelogram containing every p_I(t) - p_J(t) of the two
+braking trajectories) on the safe side of one plane.
+
+Candidate and linearisation. The planes are linearised at the *candidate*: the previous plan
+shifted by one step with one braking step appended (X_2..X_h, brake(X_h)), or, without a
+previous plan, the braking trajectory from x(k). Point rows (j < h) use the tangent plane at
+the candidate position (``halfspace(p_bar, inflate = m_o + r + backoff)``: exact there, so it
+holds at the candidate whenever the candidate clears the inflated obstacle); the terminal rows
+use the plane through the point s of the candidate's segment S nearest to the obstacle (its
+normal separates all of S, :meth:`ObstacleSet.segment_distance_gradient`), and for pairs the
+normal through the closest points of the two segments (:func:`qp_barriers.segment_closest`).
+By construction the candidate meets every row of the new QP: its positions X_2..X_h cleared
+the old rows, hence the inflated obstacles, and its new segment lies in the old one. So on the
+exact plant (no disturbance), from a start whose braking segments are clear, the hard QP stays
+feasible at every step, for every horizon h >= 1 (including h = 1, where the QP is the
+terminal set alone), provided each obstacle the candidate could reach holds a slot
+(``max_obstacles_per_agent`` and ``obstacle_range`` large enough) and moving obstacles are not
+involved (their planes are moved by j dt v_o, but the braking argument assumes a static set).
+``terminal_braking: false`` drops the terminal rows (point rows at every step, as before).
 
 **Soft rows (exact L1 penalty), solved hard-first.** The slack sigma_ij relaxes all of agent
-i's rows at step j (its obstacle slots and its pairs) with linear weight rho, so that QP is
-always feasible and, whenever the hard problem is feasible and rho exceeds the sum of the
-multipliers of the rows sharing a slack, its slacks are zero and its answer is the hard one
-(exact penalty). Each step first solves the hard QP (the same rows without slacks: the
-rho = infinity limit of the exact penalty) and solves the L1 QP only when OSQP does not return
-a trusted hard answer (infeasible or stalled). Why: the multipliers of tangent planes on the
-next positions are large (the input moves p_{k+1} by only dt^2/2 u), so a rho large enough
-to be exact (measured: > 1000 on the thesis scenes) dominates OSQP's cost scaling and costs
-hundreds to thousands of ADMM iterations, while the hard QP has no linear cost at all. One
-slack per (agent, step) instead of one per row keeps the L1 QP small (h N instead of
-h (N K + M) extra variables and rows). Both QPs are set up once and updated.
+i's rows at step j with linear weight rho. Each step first solves the hard QP (no slacks: the
+rho = infinity limit of the exact penalty) and solves the L1 QP only when OSQP does not
+return a trusted hard answer. Why: the multipliers of planes on the next positions are large
+(the input moves p_{k+1} by only dt^2/2 u), so an exact rho dominates OSQP's cost scaling.
 
-What MPC guarantees, honestly: at a step whose slacks are all <= ``slack_tolerance`` (status
-``solved``), the planned next position meets every half-space, so on the exact linear plant
-without noise the agent is outside every inflated convex obstacle that had a slot, and
-pairs are separated, at the next sample (within the QP tolerance, absorbed by the 1e-3
-back-off). A step with a larger slack is reported ``relaxed`` (SolveInfo.slack = the largest
-slack [units]) and carries no guarantee. Nothing is claimed between samples.
+What MPC guarantees: a step reported ``solved`` (hard QP, or L1 QP with all slacks <=
+``slack_tolerance``) has its planned next position inside every half-space, so on the exact
+linear plant without noise the next sample is clear of every inflated convex obstacle that
+had a slot and of every pair (within the QP tolerance, absorbed by the 1e-3 back-off). When
+neither QP gives a trusted hard answer, the candidate itself is returned if it meets every
+row of the hard QP (``fallback``, safe for the same reason); then a ``relaxed`` L1 answer
+(SolveInfo.slack = its largest slack [units], no guarantee); then proportional braking
+(``fallback``). Nothing is claimed between samples.
 
-Fallback (neither QP trusted): the previous trusted plan's next input (shifted plan) if there
-is one, else braking u = clip(-v / dt); both ``fallback``. OSQP runs two-phase (``coarse_eps``
-1e-3 with polishing, else on to ``eps`` 1e-5, see :mod:`qp_osqp`), warm-started with the
-previous hard solution shifted one step (in error coordinates E_j <- E_{j+1} exactly). SolveInfo.violation: the worst
-violation of the hard rows (initial state, dynamics, input and velocity bounds) by the
-returned solution, recomputed from the matrices.
+OSQP (see :mod:`qp_osqp`): warm-started from the candidate (error coordinates), settings in
+:class:`MpcParams`. SolveInfo.violation: the worst violation of the hard rows (dynamics,
+input and velocity bounds) by the returned solution, recomputed from the matrices.
 """
 
 from __future__ import annotations
@@ -86,9 +98,15 @@ from mjformation.controllers.base import (
 from mjformation.controllers.clf_cbf import QpMatrices, braking_input, check_positive
 from mjformation.controllers.lqr import dlqr
 from mjformation.controllers.qp_barriers import (
+    Braking,
     ObstacleTable,
     PairPattern,
+    braking_lookahead,
+    gather_slots,
     nearest_slots,
+    ray_braking,
+    segment_closest,
+    select_slots,
     slot_halfspaces,
     unit_pairs,
 )
@@ -96,6 +114,8 @@ from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings
 
 INF = np.inf
 TERMINAL_COSTS = ("stage", "lqr")
+FORMULATIONS = ("auto", "sparse", "condensed")
+CONDENSED_MAX_HORIZON = 3  # formulation auto: condensed up to this horizon (measured)
 
 
 @dataclass(frozen=True)
@@ -104,16 +124,20 @@ class MpcParams:
 
     horizon: h >= 1 steps; position_weight, velocity_weight, input_weight: w_p, w_v, w_u;
     feedforward: penalise u - a_ref instead of u; terminal_cost: ``stage`` or ``lqr``;
+    terminal_braking: the braking terminal rows (recursive feasibility, module docstring);
     obstacles: add obstacle rows; max_obstacles_per_agent: slots per agent and step;
-    obstacle_range [units]: broad-phase range from the linearisation point;
-    agent_barriers: add pair rows; agent_margin [units]: m_a; pair_range [units]: pairs
-    whose linearised distance minus 2 r + m_a is within this get rows;
+    obstacle_range [units]: obstacles whose barrier value at the linearisation point is within
+    this get rows; agent_barriers: add pair rows; agent_margin [units]: m_a; pair_range
+    [units]: pairs whose linearised distance minus 2 r + m_a is within this get rows;
     slack_weight: rho, the L1 weight of the per-(agent, step) slack; slack_tolerance [units]:
     slacks above it make the step ``relaxed``; relinearize: extra linearise-and-solve passes
     per step; backoff [units]: added to every inflation; all_pairs_max_agents: see clf_cbf;
     eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap; rho, adaptive_rho: OSQP's
-    initial ADMM step and its adaptation; coarse_eps: tolerance of the first, polished ADMM
-    pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`.
+    initial ADMM step and its adaptation; coarse_eps: tolerance of a first, polished ADMM
+    pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`; scaling: OSQP's Ruiz
+    equilibration passes (0: off; it is redone at every matrix update, 25 us per step, and
+    the error-coordinate QP with unit normals is well scaled already); check_termination:
+    OSQP's termination-check interval [iterations].
     """
 
     horizon: int = 10
@@ -122,8 +146,9 @@ class MpcParams:
     input_weight: float = 1.0
     feedforward: bool = True
     terminal_cost: str = "stage"
+    terminal_braking: bool = True
     obstacles: bool = True
-    max_obstacles_per_agent: int = 3
+    max_obstacles_per_agent: int = 8
     obstacle_range: float = 5.0
     agent_barriers: bool = True
     agent_margin: float = 0.1
@@ -134,10 +159,792 @@ class MpcParams:
     backoff: float = 1e-3
     all_pairs_max_agents: int = 20
     eps: float = 1e-5
-    max_iter: int = 4000
+    max_iter: int = 400
     rho: float = 0.1
     adaptive_rho: bool = True
     coarse_eps: float = 1e-3
+    adaptive_rho_tolerance: float = 2.0
+    scaling: int = 10
+    check_termination: int = 5
+    dual_warm_start: bool = True
+    formulation: str = "auto"
+    backup_solver: bool = True
+
+
+
+
+@dataclass
+class Linearisation:
+    """The safety rows of one step in absolute coordinates (shared by the hard and L1 QPs).
+
+    obstacle: n (h, N, K, d), b (h, N, K), active (h, N, K), slot (h, N, K) obstacle index
+    (step h: the segment plane, also used by the terminal look-ahead rows);
+    pair: n (h, M, d), active (h, M) (step h: the segment-segment normal);
+    p_bar (h, N, d): the linearisation points (the candidate's positions); tau (N,) [s].
+    """
+
+    obstacle_normal: np.ndarray | None
+    obstacle_offset: np.ndarray | None
+    obstacle_active: np.ndarray | None
+    obstacle_slot: np.ndarray | None
+    pair_normal: np.ndarray | None
+    pair_active: np.ndarray | None
+    p_bar: np.ndarray
+    tau: np.ndarray
+
+
+def _shift_rows(src: np.ndarray, dst: np.ndarray) -> None:
+    """dst[j] = src[j + 1] (rows of steps), the last step repeated."""
+    dst[:-1] = src[1:]
+    dst[-1] = src[-1]
+
+
+class _Coo:
+    """Accumulates a COO pattern block by block; each block keeps its slice of the values."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.n = 0
+
+    def add(self, rows: np.ndarray, cols: np.ndarray, value: float | np.ndarray = 0.0
+            ) -> slice:
+        rows = np.asarray(rows, np.int64).ravel()
+        cols = np.asarray(cols, np.int64).ravel()
+        self.rows.append(rows)
+        self.cols.append(cols)
+        self.vals.append(np.broadcast_to(np.asarray(value, float), rows.shape).copy())
+        sl = slice(self.n, self.n + len(rows))
+        self.n += len(rows)
+        return sl
+
+
+class MpcProblem:
+    """The default MPC's QP (module docstring): fixed variable/row layout and sparsity pattern,
+    and the per-step value fill (a fixed number of numpy calls whatever N, h).
+
+    Variables: E_1..E_h (state j, agent i, component c at ((j-1) N + i) n + c, n = 2 d: p then
+    v) | W_0..W_{h-1} | mu (M, terminal rows only) | sigma (h N, soft only), sigma_{j, i} at
+    (j-1) N + i.
+    Rows: dynamics (h N n) | input box (h N d) | velocity box (h N d) | obstacle point rows
+    (h N K) | terminal look-ahead rows (N K) | pair rows (steps 1..h, or 1..h-1 with the
+    terminal rows) | terminal pair rows (4 M) | sigma >= 0.
+
+    Terminal pair rows: one separating plane n' x = mu_m + s_m per pair (s_m = n'(r_I + r_J)/2
+    the reference midpoint, so mu is an error too) with both ends of S_I on one side and both
+    ends of S_J on the other: n' P_I - mu >= c/2 - ..., mu - n' P_J >= c/2 - ... (P in
+    {p_h, p_h + tau v_h}). That is the four-vertex condition min_{S_I} n'x - max_{S_J} n'x >= c
+    with linearly independent rows: the four vertex rows of S_I - S_J themselves are dependent
+    (row 4 = row 2 + row 3 - row 1), which left OSQP's polishing with a singular active set
+    and ADMM with thousands of iterations in tight squeezes.
+    """
+
+    def __init__(self, model: AgentModel, params: MpcParams, table: ObstacleTable,
+                 pairs: PairPattern, soft: bool):
+        self.model, self.params, self.table, self.pairs = model, params, table, pairs
+        self.soft = soft
+        N, d, h = model.n_agents, model.dim, params.horizon
+        n = 2 * d
+        self.N, self.d, self.h, self.n = N, d, h, n
+        self.K = min(params.max_obstacles_per_agent, table.count) if params.obstacles else 0
+        self.M = pairs.count if params.agent_barriers else 0
+        self.T = bool(params.terminal_braking)
+        K, M, T = self.K, self.M, self.T
+        self.nx, self.nu = h * N * n, h * N * d
+        self.n_s = h * N if (soft and (K or M)) else 0
+        self.n_m = M if T else 0  # terminal pair plane offsets mu
+        self.hp = h - 1 if T else h  # steps with pair point rows
+        self.nz = self.nx + self.nu + self.n_m + self.n_s
+        (self.a00, self.a01), (self.a10, self.a11) = model.A_axis
+        self.b0, self.b1 = model.B_axis[:, 0]
+        self.wp, self.wv, self.wu = (params.position_weight, params.velocity_weight,
+                                     params.input_weight)
+        self.c_pair = 2.0 * model.radius + params.agent_margin + params.backoff
+        self.braking = Braking(model.A_axis, model.B_axis, model.max_input)
+        self.pair_diff = None  # (M, N) signed incidence, pv[I] - pv[J] = D @ pv (few agents)
+        if 0 < self.M and N <= 24:
+            D = np.zeros((self.M, N))
+            D[np.arange(self.M), pairs.I[: self.M]] = 1.0
+            D[np.arange(self.M), pairs.J[: self.M]] = -1.0
+            self.pair_diff = D
+        self._vb_j = np.arange(1, h + 1)[:, None, None]
+        self._vb_decay = self.a11 ** self._vb_j
+        self._vb_drop = self._vb_j * self.b1 * model.max_input
+        self.P_term = None
+        if params.terminal_cost == "lqr":
+            _, self.P_term = dlqr(model.A_axis, model.B_axis, np.diag([self.wp, self.wv]),
+                                  np.array([[self.wu]]))
+        self._pattern()
+        self._cost()
+
+    # ------------------------------------------------------------------ indices
+    def xi(self, j: Any, i: Any, c: Any) -> Any:
+        """Column of component c of E_j (j = 1..h) of agent i."""
+        return ((j - 1) * self.N + i) * self.n + c
+
+    def ui(self, j: Any, i: Any, c: Any) -> Any:
+        """Column of component c of W_j (j = 0..h-1) of agent i."""
+        return self.nx + (j * self.N + i) * self.d + c
+
+    def si(self, j: Any, i: Any) -> Any:
+        """Column of sigma_{j, i} (j = 1..h)."""
+        return self.nx + self.nu + self.n_m + (j - 1) * self.N + i
+
+    def mi(self, m: Any) -> Any:
+        """Column of the terminal plane offset mu_m of pair m."""
+        return self.nx + self.nu + m
+
+    def _pattern(self) -> None:
+        N, d, h, n, K, M, T = self.N, self.d, self.h, self.n, self.K, self.M, self.T
+        soft = self.n_s > 0
+        coo = _Coo()
+        g = np.meshgrid(np.arange(h), np.arange(N), np.arange(d), indexing="ij")
+        J, I, C = (x.ravel() for x in g)  # (j, i, c), j = 0..h-1
+        # dynamics (j, i, c): E_{j+1} - A E_j - B W_j (E_0 is data)
+        rp = (J * N + I) * n + C
+        rv = rp + d
+        coo.add(rp, self.xi(J + 1, I, C), 1.0)
+        coo.add(rv, self.xi(J + 1, I, C + d), 1.0)
+        coo.add(rp, self.ui(J, I, C), -self.b0)
+        coo.add(rv, self.ui(J, I, C), -self.b1)
+        later = J >= 1
+        Jl, Il, Cl, rpl, rvl = J[later], I[later], C[later], rp[later], rv[later]
+        for rr, cc, val in ((rpl, self.xi(Jl, Il, Cl), -self.a00),
+                            (rpl, self.xi(Jl, Il, Cl + d), -self.a01),
+                            (rvl, self.xi(Jl, Il, Cl), -self.a10),
+                            (rvl, self.xi(Jl, Il, Cl + d), -self.a11)):
+            if val != 0.0:
+                coo.add(rr, cc, val)
+        r = h * N * n
+        self.row_u = r
+        coo.add(r + np.arange(self.nu), self.nx + np.arange(self.nu), 1.0)
+        r += self.nu
+        self.row_v = r  # velocity of E_{j+1}: row (j, i, c)
+        coo.add(r + (J * N + I) * d + C, self.xi(J + 1, I, C + d), 1.0)
+        r += h * N * d
+        self.m_hard = r
+        # obstacle point rows (j, i, s), j = 1..h: n' p_j [+ sigma_{j, i}]
+        self.row_o = r
+        go = np.meshgrid(np.arange(1, h + 1), np.arange(N), np.arange(K), indexing="ij")
+        Jo, Io, So = (x.ravel() for x in go)
+        ro = r + ((Jo - 1) * N + Io) * K + So
+        dd = np.arange(d)
+        self.v_on = coo.add(np.repeat(ro, d), (self.xi(Jo, Io, 0)[:, None] + dd).ravel())
+        if soft and K:
+            coo.add(ro, self.si(Jo, Io), 1.0)
+        r += h * N * K
+        # terminal look-ahead rows (i, s): n' (p_h + tau_i v_h) [+ sigma_{h, i}]
+        self.row_q = r
+        self.n_q = N * K if T else 0
+        if self.n_q:
+            gq = np.meshgrid(np.arange(N), np.arange(K), indexing="ij")
+            Iq, Sq = (x.ravel() for x in gq)
+            rq = r + Iq * K + Sq
+            cp = self.xi(h, Iq, 0)[:, None] + dd
+            self.v_oq = coo.add(np.repeat(rq, 2 * d), np.concatenate([cp, cp + d], 1).ravel())
+            if soft:
+                coo.add(rq, self.si(h, Iq), 1.0)
+        r += self.n_q
+        # pair rows (j, m), j = 1..hp: n' (p_I - p_J) [+ sigma_I + sigma_J]
+        self.row_p = r
+        PI, PJ = self.pairs.I[:M], self.pairs.J[:M]
+        hp = self.hp
+        gp = np.meshgrid(np.arange(1, hp + 1), np.arange(M), indexing="ij")
+        Jp, Mp = (x.ravel() for x in gp)
+        rpp = r + (Jp - 1) * M + Mp
+        ci = self.xi(Jp, PI[Mp], 0)[:, None] + dd
+        cj = self.xi(Jp, PJ[Mp], 0)[:, None] + dd
+        self.v_pn = coo.add(np.repeat(rpp, 2 * d), np.concatenate([ci, cj], 1).ravel())
+        if soft and M:
+            coo.add(np.concatenate([rpp, rpp]),
+                    np.concatenate([self.si(Jp, PI[Mp]), self.si(Jp, PJ[Mp])]), 1.0)
+        r += hp * M
+        # terminal pair rows (k, m): k = 0, 1: n'(p_I + a tau_I v_I) - mu; k = 2, 3:
+        # mu - n'(p_J + a tau_J v_J) (a = 0 at p, 1 at the look-ahead point)
+        self.row_t = r
+        self.n_t = 4 * M if T else 0
+        if self.n_t:
+            gt = np.meshgrid(np.arange(4), np.arange(M), indexing="ij")
+            Ct, Mt = (x.ravel() for x in gt)
+            rt = r + Ct * M + Mt
+            agent = np.where(Ct < 2, PI[Mt], PJ[Mt])
+            cp = self.xi(h, agent, 0)[:, None] + dd
+            self.v_pt = coo.add(np.repeat(rt, 2 * d), np.concatenate([cp, cp + d], 1).ravel())
+            coo.add(rt, self.mi(Mt), np.where(Ct < 2, -1.0, 1.0))
+            if soft:
+                coo.add(rt, self.si(h, agent), 1.0)
+        r += self.n_t
+        self.row_s = r
+        coo.add(r + np.arange(self.n_s), self.si(1, 0) + np.arange(self.n_s), 1.0)
+        r += self.n_s
+        self.m = r
+        self.coo_r = np.concatenate(coo.rows)
+        self.coo_c = np.concatenate(coo.cols)
+        self.A, self.perm = csc_with_map(self.coo_r, self.coo_c, (self.m, self.nz))
+        self.coo = np.concatenate(coo.vals)
+        # views of the variable blocks of the value vector
+        self.vals_on = self.coo[self.v_on].reshape(h, N, K, d) if K else None
+        self.vals_oq = self.coo[self.v_oq].reshape(N, K, 2, d) if self.n_q else None
+        self.vals_pn = self.coo[self.v_pn].reshape(hp, M, 2, d) if M else None
+        self.vals_pt = self.coo[self.v_pt].reshape(4, M, 2, d) if self.n_t else None
+        # terminal pair rows: side sign and look-ahead switch per k
+        self.t_sign = np.array([1.0, 1.0, -1.0, -1.0])
+        self.t_look = np.array([0.0, 1.0, 0.0, 1.0])
+        # bounds
+        self.l = np.zeros(self.m)
+        self.u = np.zeros(self.m)
+        self.u[self.m_hard:] = INF
+        self.l[self.row_s:] = 0.0
+        self.l_dyn = self.l[: h * N * n].reshape(h, N, n)
+        self.u_dyn = self.u[: h * N * n].reshape(h, N, n)
+        self.l_ub = self.l[self.row_u: self.row_u + self.nu].reshape(h, N, d)
+        self.u_ub = self.u[self.row_u: self.row_u + self.nu].reshape(h, N, d)
+        self.l_vb = self.l[self.row_v: self.row_v + self.nu].reshape(h, N, d)
+        self.u_vb = self.u[self.row_v: self.row_v + self.nu].reshape(h, N, d)
+        self.l_o = self.l[self.row_o: self.row_q].reshape(h, N, K)
+        self.l_q = self.l[self.row_q: self.row_p].reshape(N, K) if self.n_q else None
+        self.l_p = self.l[self.row_p: self.row_t].reshape(hp, M)
+        self.l_t = self.l[self.row_t: self.row_s].reshape(4, M) if self.n_t else None
+        self.R = np.zeros((h + 1, N, n))
+        self.a = np.zeros((h, N, d))
+        self.tau = np.zeros(N)
+
+    def _cost(self) -> None:
+        N, d, h, n = self.N, self.d, self.h, self.n
+        diag = np.zeros(self.nz)
+        xs = np.zeros((h, N, n))
+        xs[:, :, :d] = 2.0 * self.wp
+        xs[:, :, d:] = 2.0 * self.wv
+        off_r, off_c, off_v = [], [], []
+        if self.P_term is not None:
+            P = self.P_term
+            xs[h - 1, :, :d] = 2.0 * P[0, 0]
+            xs[h - 1, :, d:] = 2.0 * P[1, 1]
+            i, c = np.meshgrid(np.arange(N), np.arange(d), indexing="ij")
+            off_r.append(self.xi(h, i, c).ravel())
+            off_c.append(self.xi(h, i, c + d).ravel())
+            off_v.append(np.full(N * d, 2.0 * P[0, 1]))
+        diag[: self.nx] = xs.ravel()
+        diag[self.nx: self.nx + self.nu] = 2.0 * self.wu
+        s0 = self.nx + self.nu + self.n_m
+        diag[s0:] = 2.0  # sigma^2 (mu has no cost)
+        Pm = sp.diags(diag, format="csc")
+        if off_r:
+            Pm = Pm + sp.csc_matrix((np.concatenate(off_v), (np.concatenate(off_r),
+                                                              np.concatenate(off_c))),
+                                    shape=(self.nz, self.nz))
+        self.P = sp.triu(Pm, format="csc")
+        self.q = np.zeros(self.nz)
+        self.q[s0:] = self.params.slack_weight
+
+    # ------------------------------------------------------------------ values
+    def set_reference(self, r_p: np.ndarray, r_v: np.ndarray, a: np.ndarray | None
+                      ) -> np.ndarray:
+        """Adopt the references r_p, r_v (h+1, N, d), a (h, N, d) (None: zero): the dynamics
+        bounds of steps j >= 1 (the reference's own defect) and the input box; returns q."""
+        d = self.d
+        R, A = self.R, self.a
+        R[:, :, :d] = r_p
+        R[:, :, d:] = r_v
+        if a is None:
+            A[:] = 0.0
+        else:
+            A[:] = a
+        #   E_{j+1} - A E_j - B W_j = A R_j + B a_j - R_{j+1}
+        dyn = self.l_dyn
+        dyn[1:, :, :d] = (self.a00 * R[1:-1, :, :d] + self.a01 * R[1:-1, :, d:]
+                          + self.b0 * A[1:] - R[2:, :, :d])
+        dyn[1:, :, d:] = (self.a10 * R[1:-1, :, :d] + self.a11 * R[1:-1, :, d:]
+                          + self.b1 * A[1:] - R[2:, :, d:])
+        self.u_dyn[1:] = dyn[1:]
+        umax = self.model.max_input
+        np.subtract(-umax, A, out=self.l_ub)
+        np.subtract(umax, A, out=self.u_ub)
+        if not self.params.feedforward and a is not None and np.any(a):
+            q = self.q.copy()
+            q[self.nx: self.nx + self.nu] = 2.0 * self.wu * A.ravel()
+            return q
+        return self.q
+
+    def set_state(self, p: np.ndarray, v: np.ndarray, vb: np.ndarray | None = None) -> None:
+        """The rows that depend on x(k): step-0 dynamics (A x + B a_0 - R_1), the velocity
+        bounds vbar_j (``vb`` (h, N, d) if already computed) and the look-ahead tau_i (call
+        after :meth:`set_reference`)."""
+        d, h = self.d, self.h
+        R, A = self.R, self.a
+        dyn = self.l_dyn
+        dyn[0, :, :d] = self.a00 * p + self.a01 * v + self.b0 * A[0] - R[1, :, :d]
+        dyn[0, :, d:] = self.a10 * p + self.a11 * v + self.b1 * A[0] - R[1, :, d:]
+        self.u_dyn[0] = dyn[0]
+        vb = self.velocity_bounds(v) if vb is None else vb
+        rv = R[1:, :, d:]
+        np.subtract(vb, rv, out=self.u_vb)
+        np.subtract(-vb, rv, out=self.l_vb)
+        self.tau = self.braking.lookahead(vb[h - 1].max(axis=1))
+
+    def velocity_bounds(self, v: np.ndarray) -> np.ndarray:
+        """vbar (h, N, d) = max(v_max, a11^j |v| - j b1 u_max), j = 1..h: never below the
+        speed reachable by braking, so the bound cannot make the QP infeasible on entry."""
+        if self.a11 == 1.0:
+            return np.maximum(np.abs(v)[None] - self._vb_drop, self.model.max_velocity)
+        return np.maximum(self._vb_decay * np.abs(v)[None] - self._vb_drop,
+                          self.model.max_velocity)
+
+    def set_rows(self, lin: Linearisation) -> None:
+        """Write the safety rows of ``lin`` (absolute n' p >= b) in error coordinates."""
+        self._lin = lin
+        d, h, K, M = self.d, self.h, self.K, self.M
+        rp = self.R[1:, :, :d]  # (h, N, d)
+        if K:
+            n, b, act = lin.obstacle_normal, lin.obstacle_offset, lin.obstacle_active
+            self.vals_on[...] = n
+            self.l_o[...] = np.where(act, b - np.einsum("jikd,jid->jik", n, rp), -INF)
+            if self.n_q:
+                tau = lin.tau
+                nh = n[h - 1]
+                self.vals_oq[:, :, 0] = nh
+                self.vals_oq[:, :, 1] = tau[:, None, None] * nh
+                rq = rp[h - 1] + tau[:, None] * self.R[h, :, d:]
+                self.l_q[...] = np.where(act[h - 1], b[h - 1] - np.einsum("ikd,id->ik", nh, rq),
+                                         -INF)
+        if M:
+            n, act = lin.pair_normal, lin.pair_active
+            I, J = self.pairs.I[:M], self.pairs.J[:M]
+            hp = self.hp
+            self.vals_pn[:, :, 0] = n[:hp]
+            self.vals_pn[:, :, 1] = -n[:hp]
+            rd = rp[:hp, I] - rp[:hp, J]
+            self.l_p[...] = np.where(act[:hp], self.c_pair - np.einsum("jmd,jmd->jm", n[:hp],
+                                                                       rd), -INF)
+            if self.n_t:
+                self._terminal_pairs(lin, self.R[h, :, :d], self.R[h, :, d:])
+
+    def _terminal_pairs(self, lin: Linearisation, xp: np.ndarray, xv: np.ndarray) -> None:
+        """Values and bounds of the 4 M terminal pair rows, shifted by the states xp, xv
+        (N, d) the rows are written around (the reference, or the zero-input plan)."""
+        M, h = self.M, self.h
+        I, J = self.pairs.I[:M], self.pairs.J[:M]
+        nh, act = lin.pair_normal[h - 1], lin.pair_active[h - 1]
+        tau = lin.tau
+        ta = self.t_look[:, None] * np.where(np.arange(4)[:, None] < 2, tau[I], tau[J])
+        side = self.t_sign[:, None, None] * nh  # (4, M, d)
+        self._write_terminal_pair_values(side, ta)
+        # l = c/2 - n'(x_I - x_J)/2 - sign a tau n'x_v(agent) (the mu shift s_m included)
+        half = 0.5 * np.einsum("md,md->m", nh, xp[I] - xp[J])
+        nv = np.stack([np.einsum("md,md->m", nh, xv[I])] * 2
+                      + [np.einsum("md,md->m", nh, xv[J])] * 2)
+        lt = 0.5 * self.c_pair - half - self.t_sign[:, None] * ta * nv
+        np.copyto(self.l_t, lt)
+        np.copyto(self.l_t, -INF, where=~act[None, :])
+
+    def _write_terminal_pair_values(self, side: np.ndarray, ta: np.ndarray) -> None:
+        vt = self.vals_pt
+        vt[:, :, 0] = side
+        vt[:, :, 1] = ta[:, :, None] * side
+
+    def mu_start(self, X: np.ndarray, lin: Linearisation, xp: np.ndarray) -> np.ndarray:
+        """mu (M,) placing each terminal pair plane midway between the look-ahead segments
+        of the plan X (h, N, 2d) (shifted by the states xp (N, d) the rows use)."""
+        M, h, d = self.M, self.h, self.d
+        I, J = self.pairs.I[:M], self.pairs.J[:M]
+        nh = lin.pair_normal[h - 1]
+        p, v = X[h - 1, :, :d], X[h - 1, :, d:]
+        a = np.einsum("md,md->m", nh, p[I])
+        b = np.einsum("md,md->m", nh, p[J])
+        da = np.einsum("md,md->m", nh, v[I]) * lin.tau[I]
+        db = np.einsum("md,md->m", nh, v[J]) * lin.tau[J]
+        lo_i = a + np.minimum(da, 0.0)
+        hi_j = b + np.maximum(db, 0.0)
+        return 0.5 * (lo_i + hi_j) - 0.5 * np.einsum("md,md->m", nh, xp[I] + xp[J])
+
+    def shift_duals(self, y: np.ndarray, old: Linearisation, new: Linearisation) -> np.ndarray:
+        """A dual warm start (m,) for this step from the multipliers y of the previous step's
+        QP, shifted like the candidate: the row of step j + 1 goes to step j (same obstacle for
+        obstacle slots), the terminal rows stay terminal rows, the last step of the
+        dynamics / box rows is repeated."""
+        h, N, n, d = self.h, self.N, self.n, self.d
+        out = np.zeros(self.m)
+        for a, b, w in ((0, h * N * n, N * n), (self.row_u, self.row_u + self.nu, N * d),
+                        (self.row_v, self.row_v + self.nu, N * d)):
+            _shift_rows(y[a:b].reshape(h, w), out[a:b].reshape(h, w))
+        self._shift_safety_duals(y, old, new, out)
+        return out
+
+    def _shift_safety_duals(self, y: np.ndarray, old: Linearisation, new: Linearisation,
+                            out: np.ndarray) -> None:
+        h, N, K, M = self.h, self.N, self.K, self.M
+        if K:
+            src = y[self.row_o: self.row_q].reshape(h, N, K)
+            dst = out[self.row_o: self.row_q].reshape(h, N, K)
+            so, sn = old.obstacle_slot, new.obstacle_slot
+            # step j <- step j + 1 (j < h), the terminal step h <- the terminal step
+            from_o = np.concatenate([so[1:], so[-1:]])
+            from_y = np.concatenate([src[1:], src[-1:]])
+            eq = (sn[..., :, None] == from_o[..., None, :]) & (sn[..., :, None] >= 0)
+            pick = np.take_along_axis(from_y, eq.argmax(-1), -1)
+            dst[...] = np.where(eq.any(-1), pick, 0.0)
+            if self.n_q:
+                srcq = y[self.row_q: self.row_p].reshape(N, K)
+                eqq = (sn[-1][..., :, None] == so[-1][..., None, :]) & (sn[-1][..., :, None] >= 0)
+                out[self.row_q: self.row_p] = np.where(
+                    eqq.any(-1), np.take_along_axis(srcq, eqq.argmax(-1), -1), 0.0).ravel()
+        if M and self.hp:
+            _shift_rows(y[self.row_p: self.row_t].reshape(self.hp, M),
+                        out[self.row_p: self.row_t].reshape(self.hp, M))
+        out[self.row_t: self.row_s] = y[self.row_t: self.row_s]
+
+    def Ax(self) -> np.ndarray:
+        return self.coo[self.perm]
+
+    def matrices(self, q: np.ndarray) -> QpMatrices:
+        """The QP in error coordinates (z = [E, W, sigma])."""
+        A = self.A.copy()
+        A.data = self.Ax()
+        return QpMatrices(P=self.P, q=q, A=A, l=self.l.copy(), u=self.u.copy())
+
+    # ------------------------------------------------------------------ solution
+    def split(self, z: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(X (h+1, N, 2d) with X_0 = x0 (N, 2d), U (h, N, d), slacks (h N,)), absolute."""
+        X = np.empty((self.h + 1, self.N, self.n))
+        X[0] = x0
+        X[1:] = z[: self.nx].reshape(self.h, self.N, self.n) + self.R[1:]
+        U = z[self.nx: self.nx + self.nu].reshape(self.h, self.N, self.d) + self.a
+        return X, U, z[self.nx + self.nu + self.n_m:]
+
+    def encode(self, X: np.ndarray, U: np.ndarray, lin: Linearisation | None = None
+               ) -> np.ndarray:
+        """z (nz,) of an absolute plan X (h, N, 2d) (steps 1..h), U (h, N, d); zero slacks;
+        the terminal pair offsets mu midway between the plan's segments (``lin``: the rows'
+        normals; default the last :meth:`set_rows`)."""
+        z = np.zeros(self.nz)
+        z[: self.nx] = (X - self.R[1:]).ravel()
+        z[self.nx: self.nx + self.nu] = (U - self.a).ravel()
+        self._encode_mu(z, X, lin)
+        return z
+
+    def _encode_mu(self, z: np.ndarray, X: np.ndarray, lin: Linearisation | None) -> None:
+        lin = lin if lin is not None else getattr(self, "_lin", None)
+        if self.n_m and lin is not None and lin.pair_normal is not None:
+            z[self.mi(0): self.mi(0) + self.M] = self.mu_start(X, lin, self._mu_shift())
+
+    def _mu_shift(self) -> np.ndarray:
+        return self.R[self.h, :, : self.d]
+
+    def row_violations(self, z: np.ndarray) -> np.ndarray:
+        """(m,) max(l - A z, A z - u, 0) per row, from this step's values (COO sums)."""
+        az = np.bincount(self.coo_r, weights=self.coo * z[self.coo_c], minlength=self.m)
+        return np.maximum(np.maximum(self.l - az, az - self.u), 0.0)
+
+    def hard_violation(self, z: np.ndarray) -> float:
+        """Worst violation of the hard rows (dynamics, input, velocity) by z."""
+        return float(self.row_violations(z)[: self.m_hard].max(initial=0.0))
+
+
+class CondensedMpcProblem(MpcProblem):
+    """The same QP as :class:`MpcProblem` with the states eliminated (for short horizons).
+
+    Per axis component c (agent i, axis k), E_j = sum_{t<j} G_{j,t} W_t + F_j with
+    G_{j,t} = A^{j-1-t} B = [g_p; g_v] and the free response F_j = A^j E_0 +
+    sum_{t<j} A^{j-1-t} delta_t (delta_t = A R_t + B a_t - R_{t+1}, the reference defect), so
+    the variables are W_0..W_{h-1} (at t N d + i d + k) | sigma, the dynamics are exact by
+    construction and every row is written on the inputs: input box | velocity box
+    sum g_v W in [-vbar, vbar] - rv - F_v | obstacle, look-ahead, pair and terminal pair rows
+    with the coefficients n g_p (and n (g_p + tau g_v) at the look-ahead points) | sigma >= 0.
+    The cost Hessian kron(H, I_{N d}), H = 2 (sum_j G_j' Q_j G_j + w_u I), is constant; its
+    linear term 2 G' Q F follows the state. Measured on wave_many (MPC h = 1, 2, 3) OSQP needs
+    about half the ADMM iterations of the sparse form; for h = 10 the dense lower-triangular
+    rows make it slower, hence ``formulation: auto`` (condensed for h <= 3).
+    """
+
+    def _pattern(self) -> None:
+        N, d, h, K, M, T = self.N, self.d, self.h, self.K, self.M, self.T
+        Nd = N * d
+        soft = self.n_s > 0
+        A, B = self.model.A_axis, self.model.B_axis[:, 0]
+        # G[j, t] (j = 1..h at index j - 1, t < j) and the free-response map
+        Apow = [np.eye(2)]
+        for _ in range(h):
+            Apow.append(A @ Apow[-1])
+        G = np.zeros((h, h, 2))
+        for j in range(1, h + 1):
+            for t in range(j):
+                G[j - 1, t] = Apow[j - 1 - t] @ B
+        self.G = G
+        # F (2h, Nd) = Phi @ [e0 (2, Nd); delta (2h, Nd)], rows (j, p / v)
+        Phi = np.zeros((2 * h, 2 + 2 * h))
+        for j in range(1, h + 1):
+            Phi[2 * (j - 1): 2 * j, :2] = Apow[j]
+            for t in range(j):
+                Phi[2 * (j - 1): 2 * j, 2 + 2 * t: 4 + 2 * t] = Apow[j - 1 - t]
+        self.Phi = Phi
+        # E (2h, Nd) = Gfull (2h, h) @ W (h, Nd) + F
+        self.Gfull = G.transpose(0, 2, 1).reshape(2 * h, h)
+        self.nx, self.nu = 0, h * Nd
+        self.nz = self.nu + self.n_m + self.n_s
+        wi = lambda t, i, k: (t * N + i) * d + k  # noqa: E731
+        coo = _Coo()
+        r = 0
+        self.row_u = r
+        coo.add(np.arange(self.nu), np.arange(self.nu), 1.0)
+        r += self.nu
+        self.row_v = r  # row (j, c): sum_{t<j} g_v(j, t) W_{t, c}
+        jj, tt, cc = [], [], []
+        for j in range(1, h + 1):
+            for t in range(j):
+                jj.append(np.full(Nd, j))
+                tt.append(np.full(Nd, t))
+                cc.append(np.arange(Nd))
+        jj, tt, cc = np.concatenate(jj), np.concatenate(tt), np.concatenate(cc)
+        coo.add(r + (jj - 1) * Nd + cc, tt * Nd + cc, G[jj - 1, tt, 1])
+        r += h * Nd
+        self.m_hard = r
+        # obstacle rows (j, i, s): entries (t < j, k), value n[j, i, s, k] g_p(j, t)
+        self.row_o = r
+        e = [x.ravel() for x in np.meshgrid(np.arange(1, h + 1), np.arange(N), np.arange(K),
+                                            np.arange(h), np.arange(d), indexing="ij")]
+        keep = e[3] < e[0]
+        Jo, Io, So, To, Ko = (x[keep] for x in e)
+        ro = r + ((Jo - 1) * N + Io) * K + So
+        self.v_on = coo.add(ro, wi(To, Io, Ko))
+        self._on_n = (((Jo - 1) * N + Io) * K + So) * d + Ko  # index into n (h, N, K, d)
+        self._on_g = (Jo - 1) * h + To  # index into g_p (h, h)
+        if soft and K:
+            g = np.meshgrid(np.arange(1, h + 1), np.arange(N), np.arange(K), indexing="ij")
+            Jr, Ir, Sr = (x.ravel() for x in g)
+            coo.add(r + ((Jr - 1) * N + Ir) * K + Sr, self.si(Jr, Ir), 1.0)
+        r += h * N * K
+        # terminal look-ahead rows (i, s): entries (t, k), n_k (g_p(h, t) + tau_i g_v(h, t))
+        self.row_q = r
+        self.n_q = N * K if T else 0
+        if self.n_q:
+            e = [x.ravel() for x in np.meshgrid(np.arange(N), np.arange(K), np.arange(h),
+                                                np.arange(d), indexing="ij")]
+            Iq, Sq, Tq, Kq = e
+            self.v_oq = coo.add(r + Iq * K + Sq, wi(Tq, Iq, Kq))
+            self._oq_n = (((h - 1) * N + Iq) * K + Sq) * d + Kq
+            self._oq_c = Iq * h + Tq  # index into the (N, h) coefficient table
+            if soft:
+                g = np.meshgrid(np.arange(N), np.arange(K), indexing="ij")
+                coo.add(r + g[0].ravel() * K + g[1].ravel(), self.si(h, g[0].ravel()), 1.0)
+        r += self.n_q
+        # pair rows (j, m), j = 1..hp: +-n_k g_p(j, t) on W_{t, I k} / W_{t, J k}
+        self.row_p = r
+        PI, PJ = self.pairs.I[:M], self.pairs.J[:M]
+        hp = self.hp
+        e = [x.ravel() for x in np.meshgrid(np.arange(1, hp + 1), np.arange(M), np.arange(2),
+                                            np.arange(h), np.arange(d), indexing="ij")]
+        keep = e[3] < e[0]
+        Jp, Mp, Sp, Tp, Kp = (x[keep] for x in e)
+        agent = np.where(Sp == 0, PI[Mp] if M else Mp, PJ[Mp] if M else Mp)
+        self.v_pn = coo.add(r + (Jp - 1) * M + Mp, wi(Tp, agent, Kp))
+        self._pn_n = ((Jp - 1) * M + Mp) * d + Kp
+        self._pn_g = (Jp - 1) * h + Tp
+        self._pn_s = np.where(Sp == 0, 1.0, -1.0)
+        if soft and M:
+            g = np.meshgrid(np.arange(1, hp + 1), np.arange(M), indexing="ij")
+            Jr, Mr = (x.ravel() for x in g)
+            coo.add(np.concatenate([r + (Jr - 1) * M + Mr] * 2),
+                    np.concatenate([self.si(Jr, PI[Mr]), self.si(Jr, PJ[Mr])]), 1.0)
+        r += hp * M
+        # terminal pair rows (k, m): sign_k n_k (g_p + a_k tau g_v)(h, t) on W_{t, agent k}
+        # and -+1 on mu_m (see MpcProblem)
+        self.row_t = r
+        self.n_t = 4 * M if T else 0
+        if self.n_t:
+            e = [x.ravel() for x in np.meshgrid(np.arange(4), np.arange(M), np.arange(h),
+                                                np.arange(d), indexing="ij")]
+            Ct, Mt, Tt, Kt = e
+            agent = np.where(Ct < 2, PI[Mt], PJ[Mt])
+            self.v_pt = coo.add(r + Ct * M + Mt, wi(Tt, agent, Kt))
+            self._pt_n = ((h - 1) * M + Mt) * d + Kt
+            self._pt_t, self._pt_k, self._pt_agent = Tt, Ct, agent
+            gt = np.meshgrid(np.arange(4), np.arange(M), indexing="ij")
+            Cr, Mr = (x.ravel() for x in gt)
+            coo.add(r + Cr * M + Mr, self.mi(Mr), np.where(Cr < 2, -1.0, 1.0))
+            if soft:
+                coo.add(r + Cr * M + Mr, self.si(h, np.where(Cr < 2, PI[Mr], PJ[Mr])), 1.0)
+        r += self.n_t
+        self.row_s = r
+        coo.add(r + np.arange(self.n_s), self.si(1, 0) + np.arange(self.n_s), 1.0)
+        r += self.n_s
+        self.m = r
+        self.coo_r = np.concatenate(coo.rows)
+        self.coo_c = np.concatenate(coo.cols)
+        self.A, self.perm = csc_with_map(self.coo_r, self.coo_c, (self.m, self.nz))
+        self.coo = np.concatenate(coo.vals)
+        self.t_sign = np.array([1.0, 1.0, -1.0, -1.0])
+        self.t_look = np.array([0.0, 1.0, 0.0, 1.0])
+        self.l = np.zeros(self.m)
+        self.u = np.zeros(self.m)
+        self.u[self.m_hard:] = INF
+        self.l[self.row_s:] = 0.0
+        self.l_ub = self.l[: self.nu].reshape(h, N, d)
+        self.u_ub = self.u[: self.nu].reshape(h, N, d)
+        self.l_vb = self.l[self.row_v: self.row_v + self.nu].reshape(h, N, d)
+        self.u_vb = self.u[self.row_v: self.row_v + self.nu].reshape(h, N, d)
+        self.l_o = self.l[self.row_o: self.row_q].reshape(h, N, K)
+        self.l_q = self.l[self.row_q: self.row_p].reshape(N, K) if self.n_q else None
+        self.l_p = self.l[self.row_p: self.row_t].reshape(hp, M)
+        self.l_t = self.l[self.row_t: self.row_s].reshape(4, M) if self.n_t else None
+        self.R = np.zeros((h + 1, N, 2 * d))
+        self.a = np.zeros((h, N, d))
+        self.F = np.zeros((h, N, 2 * d))  # free response of the error state, steps 1..h
+        self.tau = np.zeros(N)
+        self._ed = np.zeros((2 + 2 * h, Nd))  # [e0; delta_0 .. delta_{h-1}] per axis
+
+    def si(self, j: Any, i: Any) -> Any:
+        return self.nu + self.n_m + (j - 1) * self.N + i
+
+    def mi(self, m: Any) -> Any:
+        return self.nu + m
+
+    def _cost(self) -> None:
+        h, Nd = self.h, self.N * self.d
+        Q = [np.diag([self.wp, self.wv])] * h
+        if self.P_term is not None:
+            Q[-1] = self.P_term
+        H = np.zeros((h, h))
+        self._grad = np.zeros((h, 2 * h))  # q_t = 2 sum_j G_jt' Q_j F_j
+        for j in range(h):
+            Gj = self.G[j].T  # (2, h)
+            H += Gj.T @ Q[j] @ Gj
+            self._grad[:, 2 * j: 2 * j + 2] = 2.0 * Gj.T @ Q[j]
+        H = 2.0 * (H + self.wu * np.eye(h))
+        Pm = sp.kron(sp.csc_matrix(H), sp.eye(Nd), format="csc")
+        blocks = [Pm]
+        if self.n_m:
+            blocks.append(sp.csc_matrix((self.n_m, self.n_m)))  # mu: no cost
+        if self.n_s:
+            blocks.append(2.0 * sp.eye(self.n_s))
+        self.P = sp.triu(sp.block_diag(blocks, format="csc"), format="csc")
+        self.q = np.zeros(self.nz)
+        self.q[self.nu + self.n_m:] = self.params.slack_weight
+
+    def set_reference(self, r_p: np.ndarray, r_v: np.ndarray, a: np.ndarray | None
+                      ) -> np.ndarray:
+        d, h, N = self.d, self.h, self.N
+        R, A = self.R, self.a
+        R[:, :, :d] = r_p
+        R[:, :, d:] = r_v
+        if a is None:
+            A[:] = 0.0
+        else:
+            A[:] = a
+        # delta_t (2, Nd) per step into the stacked [e0; delta] buffer
+        dl = self._ed[2:].reshape(h, 2, N, d)
+        dl[:, 0] = (self.a00 * R[:-1, :, :d] + self.a01 * R[:-1, :, d:] + self.b0 * A
+                    - R[1:, :, :d])
+        dl[:, 1] = (self.a10 * R[:-1, :, :d] + self.a11 * R[:-1, :, d:] + self.b1 * A
+                    - R[1:, :, d:])
+        umax = self.model.max_input
+        np.subtract(-umax, A, out=self.l_ub)
+        np.subtract(umax, A, out=self.u_ub)
+        return self.q
+
+    def set_state(self, p: np.ndarray, v: np.ndarray, vb: np.ndarray | None = None) -> None:
+        d, h, N = self.d, self.h, self.N
+        R = self.R
+        e0 = self._ed[:2].reshape(2, N, d)
+        np.subtract(p, R[0, :, :d], out=e0[0])
+        np.subtract(v, R[0, :, d:], out=e0[1])
+        Ff = self.Phi @ self._ed  # (2h, Nd)
+        F = Ff.reshape(h, 2, N, d)
+        self.F[:, :, :d] = F[:, 0]
+        self.F[:, :, d:] = F[:, 1]
+        q = self.q
+        np.matmul(self._grad, Ff, out=q[: self.nu].reshape(h, N * d))
+        if not self.params.feedforward and np.any(self.a):
+            q[: self.nu] += 2.0 * self.wu * self.a.ravel()
+        vb = self.velocity_bounds(v) if vb is None else vb
+        off = R[1:, :, d:] + self.F[:, :, d:]
+        np.subtract(vb, off, out=self.u_vb)
+        np.subtract(-vb, off, out=self.l_vb)
+        self.tau = self.braking.lookahead(vb[h - 1].max(axis=1))
+
+    def _coefficient_tables(self) -> None:
+        """Constant parts of the row coefficients: g_p per entry, and the pieces of the
+        tau-dependent terminal coefficients (value = base + slope tau[agent])."""
+        h = self.h
+        gp, gv = self.G[:, :, 0], self.G[h - 1, :, 1]
+        gph = self.G[h - 1, :, 0]
+        self._on_coef = gp.ravel()[self._on_g] if self.K else None
+        self._pn_coef = (gp.ravel()[self._pn_g] * self._pn_s) if self.M else None
+        if self.n_q:
+            tq = self._oq_c % h
+            self._oq_base, self._oq_slope = gph[tq], gv[tq]
+            self._oq_agent = self._oq_c // h
+        if self.n_t:
+            sign = self.t_sign[self._pt_k]
+            self._pt_base = sign * gph[self._pt_t]
+            self._pt_slope = sign * self.t_look[self._pt_k] * gv[self._pt_t]
+
+    def set_rows(self, lin: Linearisation) -> None:
+        self._lin = lin
+        d, h, K, M = self.d, self.h, self.K, self.M
+        if not hasattr(self, "_on_coef"):
+            self._coefficient_tables()
+        X = self.R[1:] + self.F  # the plan at W = 0: states the rows are shifted by
+        xp = X[:, :, :d]
+        coo = self.coo
+        tau = lin.tau
+        if K:
+            n, b, act = lin.obstacle_normal, lin.obstacle_offset, lin.obstacle_active
+            nf = n.reshape(-1)
+            np.multiply(nf[self._on_n], self._on_coef, out=coo[self.v_on])
+            np.copyto(self.l_o, b - np.einsum("jikd,jid->jik", n, xp))
+            np.copyto(self.l_o, -INF, where=~act)
+            if self.n_q:
+                cq = self._oq_base + self._oq_slope * tau[self._oq_agent]
+                np.multiply(nf[self._oq_n], cq, out=coo[self.v_oq])
+                xq = xp[h - 1] + tau[:, None] * X[h - 1, :, d:]
+                np.copyto(self.l_q, b[h - 1] - np.einsum("ikd,id->ik", n[h - 1], xq))
+                np.copyto(self.l_q, -INF, where=~act[h - 1])
+        if M:
+            n, act = lin.pair_normal, lin.pair_active
+            I, J = self.pairs.I[:M], self.pairs.J[:M]
+            hp = self.hp
+            nf = n.reshape(-1)
+            self._nf_pair, self._tau = nf, tau
+            np.multiply(nf[self._pn_n], self._pn_coef, out=coo[self.v_pn])
+            rd = xp[:hp, I] - xp[:hp, J]
+            np.copyto(self.l_p, self.c_pair - np.einsum("jmd,jmd->jm", n[:hp], rd))
+            np.copyto(self.l_p, -INF, where=~act[:hp])
+            if self.n_t:
+                self._terminal_pairs(lin, xp[h - 1], X[h - 1, :, d:])
+
+    def _write_terminal_pair_values(self, side: np.ndarray, ta: np.ndarray) -> None:
+        ct = self._pt_base + self._pt_slope * self._tau[self._pt_agent]
+        np.multiply(self._nf_pair[self._pt_n], ct, out=self.coo[self.v_pt])
+
+    def split(self, z: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        h, N, d = self.h, self.N, self.d
+        W = z[: self.nu].reshape(h, N * d)
+        E = (self.Gfull @ W).reshape(h, 2, N, d)
+        X = np.empty((h + 1, N, 2 * d))
+        X[0] = x0
+        X[1:, :, :d] = E[:, 0] + self.F[:, :, :d] + self.R[1:, :, :d]
+        X[1:, :, d:] = E[:, 1] + self.F[:, :, d:] + self.R[1:, :, d:]
+        U = W.reshape(h, N, d) + self.a
+        return X, U, z[self.nu + self.n_m:]
+
+    def encode(self, X: np.ndarray, U: np.ndarray, lin: Linearisation | None = None
+               ) -> np.ndarray:
+        z = np.zeros(self.nz)
+        z[: self.nu] = (U - self.a).ravel()
+        self._encode_mu(z, X, lin)
+        return z
+
+    def _mu_shift(self) -> np.ndarray:
+        return self.R[self.h, :, : self.d] + self.F[self.h - 1, :, : self.d]
+
+    def shift_duals(self, y: np.ndarray, old: Linearisation, new: Linearisation) -> np.ndarray:
+        h, Nd = self.h, self.N * self.d
+        out = np.zeros(self.m)
+        for a in (0, self.row_v):
+            _shift_rows(y[a: a + h * Nd].reshape(h, Nd), out[a: a + h * Nd].reshape(h, Nd))
+        self._shift_safety_duals(y, old, new, out)
+        return out
 
 
 class MpcLayout:
@@ -318,7 +1125,8 @@ class MpcLayout:
             off_v.append(np.full(N * d, 2.0 * P[0, 1]))
         diag[: self.nx] = xs.ravel()
         diag[self.nx: self.nx + self.nu] = 2.0 * self.wu
-        diag[self.nx + self.nu:] = 2.0  # sigma^2
+        s0 = self.nx + self.nu + self.n_m
+        diag[s0:] = 2.0  # sigma^2 (mu has no cost)
         Pm = sp.diags(diag, format="csc")
         if off_r:
             Pm = Pm + sp.csc_matrix((np.concatenate(off_v), (np.concatenate(off_r),
@@ -326,7 +1134,7 @@ class MpcLayout:
                                     shape=(self.nz, self.nz))
         self.P = sp.triu(Pm, format="csc")
         self.q = np.zeros(self.nz)
-        self.q[self.nx + self.nu:] = self.params.slack_weight
+        self.q[s0:] = self.params.slack_weight
 
     # ------------------------------------------------------------------ values
     def set_reference(self, r_p: np.ndarray, r_v: np.ndarray, a: np.ndarray | None
@@ -467,8 +1275,40 @@ class ReferencePreview:
         return r_p, r_v, a
 
 
+class ReferenceWindow:
+    """The reference over steps k..k+h as arrays r_p, r_v (h+1, N, d), a (h, N, d), rolled
+    forward by one step per control step (one new preview sample per step; rebuilt after a
+    jump). Step k itself is the observation's reference."""
+
+    def __init__(self, refs: ReferencePreview, h: int):
+        self.refs, self.h = refs, h
+        self.k = -10
+        self.r_p = self.r_v = self.a = np.zeros(0)
+
+    def at(self, k: int, now: RefSample) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        h, scale = self.h, self.refs.scale
+        if k == self.k + 1:
+            self.r_p[:-1] = self.r_p[1:]
+            self.r_v[:-1] = self.r_v[1:]
+            self.a[:-1] = self.a[1:]
+            last = self.refs.get(k + h)
+            self.r_p[-1] = last.positions
+            self.r_v[-1] = last.velocities
+            if scale != 1.0:
+                self.r_v[-1] *= scale
+            if h > 1:
+                self.a[-1] = self.refs.get(k + h - 1).accelerations
+        else:
+            self.r_p, self.r_v, self.a = self.refs.window(k, h, now)
+        self.k = k
+        self.r_p[0] = now.positions
+        self.r_v[0] = now.velocities * scale if scale != 1.0 else now.velocities
+        self.a[0] = now.accelerations
+        return self.r_p, self.r_v, self.a
+
+
 class MpcController(Controller):
-    """Sparse tangent-plane MPC (see the module docstring)."""
+    """Sparse tangent-plane MPC with a braking terminal set (see the module docstring)."""
 
     name = "mpc"
     command_kind = ACCELERATION
@@ -481,6 +1321,8 @@ class MpcController(Controller):
             raise ParamError("horizon", f"must be an integer >= 1, got {p.horizon!r}")
         if p.terminal_cost not in TERMINAL_COSTS:
             raise ParamError("terminal_cost", f"must be one of {TERMINAL_COSTS}")
+        if p.formulation not in FORMULATIONS:
+            raise ParamError("formulation", f"must be one of {FORMULATIONS}")
         check_positive(p, "position_weight", "input_weight", "obstacle_range", "pair_range",
                        "slack_weight", "eps", "rho")
         check_positive(p, "velocity_weight", "agent_margin", "backoff", "slack_tolerance",
@@ -491,41 +1333,58 @@ class MpcController(Controller):
             raise ParamError("relinearize", "must be >= 0")
         if p.max_iter < 1:
             raise ParamError("max_iter", "must be >= 1")
+        if p.scaling < 0:
+            raise ParamError("scaling", "must be >= 0")
+        if p.check_termination < 1:
+            raise ParamError("check_termination", "must be >= 1")
 
     # ------------------------------------------------------------------ set-up
+    def problem_class(self) -> type[MpcProblem]:
+        """The QP form: ``condensed`` for short horizons (``auto``), else ``sparse``."""
+        f = self.params.formulation
+        if f == "condensed" or (f == "auto" and self.params.horizon <= CONDENSED_MAX_HORIZON):
+            return CondensedMpcProblem
+        return MpcProblem
+
     def _layouts(self, pairs: PairPattern) -> None:
-        self.hard = MpcLayout(self.model, self.params, self.table, pairs, soft=False)
-        self.soft = MpcLayout(self.model, self.params, self.table, pairs, soft=True)
+        cls = self.problem_class()
+        self.hard = cls(self.model, self.params, self.table, pairs, soft=False)
+        self.soft = cls(self.model, self.params, self.table, pairs, soft=True)
         self.qp_hard: OsqpQp | None = None
         self.qp_soft: OsqpQp | None = None
         self.layout = self.hard
-        self._z: np.ndarray | None = None  # last trusted hard solution (for the warm start)
 
     def reset(self, setup: ControlSetup) -> None:
         model = setup.model
         if model.dynamics not in self.dynamics:
             raise ParamError("dynamics", f"mpc drives double integrators, not {model.dynamics}")
+        (a00, _), (a10, a11) = model.A_axis
+        if a00 != 1.0 or a10 != 0.0 or not 0.0 < a11 <= 1.0:
+            raise ParamError("dynamics", "the braking terminal set needs p+ = p + a01 v + b0 u, "
+                             "v+ = a11 v + b1 u with 0 < a11 <= 1")
         self.model = model
         self.dt = model.dt
-        self.refs = ReferencePreview(setup.preview, self._velocity_scale(setup))
-        self.table = ObstacleTable.build(setup.obstacles if self.params.obstacles else (),
-                                         model.dim, model.radius, self.params.backoff)
-        self._obstacles_ref: Any = setup.obstacles
+        self.braking = Braking(model.A_axis, model.B_axis, model.max_input)
         p = self.params
+        self.refs = ReferencePreview(setup.preview, 1.0)
+        self.window = ReferenceWindow(self.refs, p.horizon)
+        self.table = ObstacleTable.build(setup.obstacles if p.obstacles else (),
+                                         model.dim, model.radius, p.backoff)
+        self._obstacles_ref: Any = setup.obstacles
         self.settings = osqp_settings(eps_abs=p.eps, eps_rel=p.eps, max_iter=p.max_iter,
-                                      rho=p.rho, adaptive_rho=p.adaptive_rho)
-        self.plan: tuple[np.ndarray, np.ndarray] | None = None  # (X, U) of the last solve
+                                      rho=p.rho, adaptive_rho=p.adaptive_rho,
+                                      adaptive_rho_tolerance=p.adaptive_rho_tolerance,
+                                      scaling=p.scaling, check_termination=p.check_termination)
+        self.plan: tuple[np.ndarray, np.ndarray] | None = None  # (X, U) of the last step
         self.plan_step = -10
-        self.last_rows: dict[str, np.ndarray] = {}
-        self.last_p_bar: np.ndarray | None = None
+        self.lin: Linearisation | None = None
+        self._duals: tuple[np.ndarray, Linearisation] | None = None
         self.rebuilds = 0
-        self.layout: MpcLayout | None = None
+        self.plan_rechecks = 0  # extra passes because the plan met an obstacle without a row
+        self.layout: MpcProblem | None = None
         self._pairs_full = not (p.agent_barriers and model.n_agents > p.all_pairs_max_agents)
         if self._pairs_full:
             self._layouts(PairPattern(model.n_agents))
-
-    def _velocity_scale(self, setup: ControlSetup) -> float:
-        return 1.0
 
     def _ensure_layout(self, p: np.ndarray) -> None:
         if self._pairs_full:
@@ -539,149 +1398,318 @@ class MpcController(Controller):
             self._layouts(PairPattern(self.model.n_agents, p, 2.0 * (prm.pair_range + reach),
                                       c))
 
-    def linearisation_points(self, k: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """(h, N, d) points for steps k+1..k+h: the previous plan shifted, else p + j dt v."""
-        h = self.params.horizon
-        if self.plan is not None and self.plan_step == k - 1:
-            X = self.plan[0]
-            d = self.model.dim
-            pts = np.empty((h, self.model.n_agents, d))
-            pts[: h - 1] = X[2:, :, :d]
-            pts[h - 1] = X[h, :, :d] + self.dt * X[h, :, d:]
-            return pts
-        steps = np.arange(1, h + 1)[:, None, None]
-        return p[None] + steps * self.dt * v[None]
+    # ------------------------------------------------------------------ candidate
+    def _brake(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One proportional braking step from states x (N, 2d): (x+ (N, 2d), u (N, d))."""
+        d = self.model.dim
+        v = x[:, d:]
+        u, c1, c2 = self.braking.brake(v)
+        out = np.empty_like(x)
+        out[:, :d] = x[:, :d] + c1[:, None] * v
+        out[:, d:] = c2[:, None] * v
+        return out, u
 
-    def _shifted_start(self, k: int) -> np.ndarray | None:
-        """The last hard solution shifted one step (error coordinates: E_j <- E_{j+1})."""
-        if self._z is None or self.plan_step != k - 1:
-            return None
+    def candidate(self, k: int, p: np.ndarray, v: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(X (h, N, 2d) states at steps k+1..k+h, U (h, N, d), shifted): the previous plan
+        shifted by one step plus one braking step (shifted = True), or the braking trajectory
+        from x(k). It meets every row of this step's QP when the previous plan was exact."""
+        h, N, d = self.params.horizon, self.model.n_agents, self.model.dim
+        X = np.empty((h, N, 2 * d))
+        U = np.empty((h, N, d))
+        if self.plan is not None and self.plan_step == k - 1 and h > 1:
+            Xp, Up = self.plan
+            X[: h - 1] = Xp[2:]
+            U[: h - 1] = Up[1:]
+            X[h - 1], U[h - 1] = self._brake(Xp[h])
+            return X, U, True
+        x = np.concatenate([p, v], axis=1)
+        for j in range(h):
+            x, U[j] = self._brake(x)
+            X[j] = x
+        return X, U, False
+
+    def linearise(self, X: np.ndarray, tau: np.ndarray) -> Linearisation:
+        """The safety rows at the plan X (h, N, 2d) (states at steps 1..h).
+
+        Steps 1..h: the tangent plane at each position. Step h (terminal look-ahead): the
+        plane must hold at both ends of S = [p_h, p_h + tau v_h]. The tangent plane at p_h is
+        kept when it also holds at the far end (the plan's S then meets it, which is all the
+        recursive-feasibility argument needs); otherwise the plane through the point of S
+        nearest to the obstacle is used (it separates all of S when S is clear). Pairs
+        likewise: the normal unit(p_I - p_J) is kept when the four vertices of S_I - S_J meet
+        it, else the normal through the closest points of the two segments.
+        """
+        prm, lay = self.params, self.hard
+        h, N, d, K, M = prm.horizon, self.model.n_agents, self.model.dim, lay.K, lay.M
+        T = lay.T
+        P = X[:, :, :d]
+        dq = tau[:, None] * X[h - 1, :, d:]  # (N, d): q_h - p_h
+        obs = dict(obstacle_normal=None, obstacle_offset=None, obstacle_active=None,
+                   obstacle_slot=None)
+        rng = prm.obstacle_range
+        if K:
+            table = self.table
+            pts = P.reshape(h * N, d)
+            if table.moving:
+                H, Nn, B = self._moving_planes(P, P[h - 1] + dq, T)
+            else:
+                H, Nn = table.halfspaces(pts)  # (h N, L), (h N, L, d)
+                B = np.einsum("mld,md->ml", Nn, pts) - H
+                if T:
+                    Ht = H[(h - 1) * N:]
+                    hq = Ht + np.einsum("nld,nd->nl", Nn[(h - 1) * N:], dq)
+                    need = (hq < 0.0) & (Ht >= 0.0)
+                    if need.any():
+                        hs, ns, sp_ = table.segment_halfspaces(P[h - 1], P[h - 1] + dq)
+                        bs = np.einsum("nld,nld->nl", ns, sp_) - hs
+                        Ht[need] = hs[need]
+                        Nn[(h - 1) * N:][need] = ns[need]
+                        B[(h - 1) * N:][need] = bs[need]
+            slots = select_slots(H, K)
+            if slots is None:
+                slot_idx = np.broadcast_to(np.arange(K), (h * N, K))
+            else:
+                H, Nn, B = gather_slots(slots, H, Nn, B)
+                slot_idx = slots
+            active = H <= rng
+            obs = dict(obstacle_normal=Nn.reshape(h, N, K, d), obstacle_offset=B.reshape(h, N, K),
+                       obstacle_active=active.reshape(h, N, K),
+                       obstacle_slot=np.where(active, slot_idx, -1).reshape(h, N, K))
+        pn = pa = None
+        if M:
+            pairs = self.layout.pairs
+            I, J = pairs.I[:M], pairs.J[:M]
+            D = self.hard.pair_diff
+            diff = D @ P if D is not None else P[:, I] - P[:, J]  # (h, M, d)
+            n, dist = unit_pairs(diff.reshape(h * M, d))
+            n = n.reshape(h, M, d)
+            dist = dist.reshape(h, M)
+            if T:
+                nh, dh = n[h - 1], dist[h - 1]
+                wi = np.einsum("md,md->m", nh, dq[I])
+                wj = np.einsum("md,md->m", nh, dq[J])
+                # the smallest n . x over the vertices of S_I - S_J
+                low = dh + np.minimum(wi, 0.0) - np.maximum(wj, 0.0)
+                c = lay.c_pair
+                need = (low < c) & (dh >= c)
+                if need.any():
+                    a0, b0 = P[h - 1, I], P[h - 1, J]
+                    s_, t_ = segment_closest(a0, a0 + dq[I], b0, b0 + dq[J])
+                    ds = (a0 + s_[:, None] * dq[I]) - (b0 + t_[:, None] * dq[J])
+                    ns, dss = unit_pairs(ds)
+                    nh[need] = ns[need]
+                    dh[need] = dss[need]
+            pn = n
+            pa = dist - lay.c_pair <= prm.pair_range
+        return Linearisation(pair_normal=pn, pair_active=pa, p_bar=P, tau=tau, **obs)
+
+    def _plan_clear(self, X: np.ndarray, lin: Linearisation, tau: np.ndarray) -> bool:
+        """Whether the plan X (h, N, 2d) clears every inflated obstacle and pair at its
+        positions and terminal look-ahead points, also those that had no active row (beyond
+        range or slots where it was linearised; the rows guarantee the rest). A plan that
+        fails is re-linearised once, so the next candidate is feasible."""
         lay = self.hard
-        E = self._z[: lay.nx].reshape(lay.h + 1, -1)
-        W = self._z[lay.nx: lay.nx + lay.nu].reshape(lay.h, -1)
-        return np.concatenate([E[1:], E[-1:], W[1:], W[-1:]], axis=None)
+        h, N, d, M = self.params.horizon, self.model.n_agents, self.model.dim, lay.M
+        P = X[:, :, :d]
+        tol = -1e-6
+        if lay.K and lin.obstacle_active is not None and not lin.obstacle_active.all():
+            pts = np.concatenate([P.reshape(h * N, d), P[h - 1] + tau[:, None] * X[h - 1, :, d:]])
+            if self.table.moving:
+                return True  # the braking argument does not cover moving obstacles anyway
+            H, _ = self.table.halfspaces(pts)
+            if H.min() < tol:
+                return False
+        if M and lin.pair_active is not None and not lin.pair_active.all():
+            I, J = lay.pairs.I[:M], lay.pairs.J[:M]
+            diff = P[:, I] - P[:, J]
+            if np.sqrt(np.einsum("jmd,jmd->jm", diff, diff)).min() - lay.c_pair < tol:
+                return False
+        return True
 
-    def _prepare(self, lay: MpcLayout, obs: Observation, p: np.ndarray, v: np.ndarray,
-                 p_bar: np.ndarray) -> np.ndarray:
-        r_p, r_v, a = self.refs.window(obs.step, self.params.horizon, obs.reference)
-        q = lay.set_reference(r_p, r_v, a)
-        lay.state_bounds(p, v)
-        rows = lay.safety_rows(p_bar, self.dt)
-        if lay is self.hard:
-            self.last_rows = rows
-            self.last_p_bar = p_bar
-        return q
+    def _moving_planes(self, P: np.ndarray, q_h: np.ndarray, T: bool
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(H, n, b) (h N, L(, d)) with each obstacle moved to its place at step j (c + j dt
+        v_o): the queries run on the points minus that shift; b gains n . shift."""
+        h, N, d = P.shape
+        table = self.table
+        L = table.count
+        H = np.empty((h, N, L))
+        Nn = np.empty((h, N, L, d))
+        B = np.empty((h, N, L))
+        for j in range(h):
+            shift = (j + 1) * self.dt * table.velocities  # (L, d)
+            if T and j == h - 1:
+                batch = table.batch
+                saved = batch.centers.copy()
+                batch.centers += shift
+                batch.refresh_groups()
+                try:
+                    hs, ns, s = table.segment_halfspaces(P[j], q_h)
+                finally:
+                    batch.centers[:] = saved
+                    batch.refresh_groups()
+                H[j], Nn[j] = hs, ns
+                B[j] = np.einsum("mld,mld->ml", ns, s) - hs
+            else:
+                rel = P[j][:, None, :] - shift[None]
+                H[j], Nn[j] = table.halfspaces(rel)
+                B[j] = np.einsum("mld,mld->ml", Nn[j], rel) - H[j] + np.einsum(
+                    "mld,ld->ml", Nn[j], shift)
+        return H.reshape(h * N, L), Nn.reshape(h * N, L, d), B.reshape(h * N, L)
 
-    def _solve(self, qp: OsqpQp | None, lay: MpcLayout, q: np.ndarray, settings: dict,
-               x0: np.ndarray | None = None) -> tuple[OsqpQp, Any]:
+    # ------------------------------------------------------------------ step
+    def _solve(self, qp: OsqpQp | None, lay: MpcProblem, q: np.ndarray,
+               x0: np.ndarray | None, y0: np.ndarray | None = None) -> tuple[OsqpQp, Any]:
         if qp is None:
             A = lay.A.copy()
             A.data = lay.Ax()
             ce = self.params.coarse_eps
-            qp = OsqpQp(lay.P, q, A, lay.l, lay.u, settings,
-                        coarse_eps=ce if ce > 0 else None)
+            qp = OsqpQp(lay.P, q, A, lay.l, lay.u, self.settings,
+                        coarse_eps=ce if ce > 0 else None, backup=self.params.backup_solver)
         else:
             qp.update(q=q, l=lay.l, u=lay.u, Ax=lay.Ax())
-        return qp, qp.solve(x0)
+        return qp, qp.solve(x0, y0)
 
-    # ------------------------------------------------------------------ step
+    def _fill(self, lay: MpcProblem, k: int, obs: Observation, p: np.ndarray, v: np.ndarray,
+              vb: np.ndarray, lin: Linearisation) -> np.ndarray:
+        r_p, r_v, a = self.window.at(k, obs.reference)
+        q = lay.set_reference(r_p, r_v, a)
+        lay.set_state(p, v, vb)
+        lay.set_rows(lin)
+        return q
+
     def __call__(self, obs: Observation) -> Command:
         p = np.asarray(obs.positions, float)
         v = np.asarray(obs.velocities, float)
+        k = obs.step
         if obs.obstacles is not self._obstacles_ref and self.params.obstacles:
             self.table.refresh(obs.obstacles)
             self._obstacles_ref = obs.obstacles
         self._ensure_layout(p)
-        p_bar = self.linearisation_points(obs.step, p, v)
+        hard = self.hard
+        Xc, Uc, shifted = self.candidate(k, p, v)
+        vb = hard.velocity_bounds(v)
+        tau = self.braking.lookahead(vb[-1].max(axis=1))
+        lin = lin_c = self.linearise(Xc, tau)
         iters, solve_time, statuses = 0, 0.0, []
-        x0 = self._shifted_start(obs.step)
+        y0 = None
+        if shifted and self._duals is not None and self.params.dual_warm_start:
+            y0 = hard.shift_duals(self._duals[0], self._duals[1], lin)
         sol = None
-        for _ in range(1 + self.params.relinearize):  # hard QP (the rho = inf exact penalty)
-            q = self._prepare(self.hard, obs, p, v, p_bar)
+        x_now = np.concatenate([p, v], axis=1)
+        passes, it, checked = 1 + self.params.relinearize, 0, False
+        while True:  # hard QP (the rho = inf exact penalty)
+            q = self._fill(hard, k, obs, p, v, vb, lin)
+            x0 = hard.encode(Xc, Uc, lin_c) if it == 0 else None  # after the fill: new R
             t0 = time.perf_counter()
-            self.qp_hard, sol = self._solve(self.qp_hard, self.hard, q, self.settings, x0)
+            self.qp_hard, sol = self._solve(self.qp_hard, hard, q, x0, y0)
             solve_time += time.perf_counter() - t0
             iters += sol.iterations
             statuses.append(sol.status)
+            it += 1
             if not sol.trusted:
                 break
-            x0 = None
-            X, _, _ = self.hard.split(sol.x)
-            p_bar = X[1:, :, : self.model.dim].copy()
+            X, _, _ = hard.split(sol.x, x_now)
+            if it >= passes:
+                if checked or self._plan_clear(X[1:], lin, tau):
+                    break
+                checked = True  # the plan meets an obstacle / pair without a row: once more
+                self.plan_rechecks += 1
+            lin, y0 = self.linearise(X[1:], tau), None
         assert sol is not None
+        self.lin = lin
+        self._duals = None
         if sol.trusted:
-            self._z = sol.x
-            return self._command(obs, self.hard, sol.x, iters, solve_time, statuses)
+            self._duals = (sol.y, lin)
+            return self._command(k, hard, sol.x, x_now, iters, solve_time, statuses)
+        if lin is not lin_c:  # relinearised: the candidate is certified by its own rows
+            self._fill(hard, k, obs, p, v, vb, lin_c)
+        zc = hard.encode(Xc, Uc, lin_c)
+        candidate_ok = bool(hard.row_violations(zc).max(initial=0.0) <= 1e-4)
+        if candidate_ok and not sol.infeasible:
+            # the hard QP stalled (iteration cap) but is feasible: its candidate answers
+            return self._candidate_fallback(k, Xc, Uc, x_now, iters, solve_time, statuses)
+        soft_sol = None
         if self.soft.n_s:  # the L1 exact-penalty QP: always feasible
-            p_bar = self.last_p_bar if self.last_p_bar is not None else p_bar
-            q = self._prepare(self.soft, obs, p, v, p_bar)
+            q = self._fill(self.soft, k, obs, p, v, vb, lin)
             t0 = time.perf_counter()
-            self.qp_soft, sol = self._solve(self.qp_soft, self.soft, q, self.settings)
+            self.qp_soft, soft_sol = self._solve(self.qp_soft, self.soft, q, None)
             solve_time += time.perf_counter() - t0
-            iters += sol.iterations
-            statuses.append(sol.status)
-            if sol.trusted:
-                self._z = None
-                return self._command(obs, self.soft, sol.x, iters, solve_time, statuses)
-        return self._fallback(obs, p, v, iters, solve_time, statuses)
+            iters += soft_sol.iterations
+            statuses.append(soft_sol.status)
+            if soft_sol.trusted:
+                slack = float(np.max(soft_sol.x[self.soft.nx + self.soft.nu:], initial=0.0))
+                if slack <= self.params.slack_tolerance:
+                    return self._command(k, self.soft, soft_sol.x, x_now, iters, solve_time,
+                                         statuses)
+        # the candidate meets every row (recursive feasibility) unless disturbed: use it
+        if candidate_ok:
+            return self._candidate_fallback(k, Xc, Uc, x_now, iters, solve_time, statuses)
+        if soft_sol is not None and soft_sol.trusted:
+            return self._command(k, self.soft, soft_sol.x, x_now, iters, solve_time, statuses)
+        return self._fallback(k, p, v, iters, solve_time, statuses)
 
-    def _command(self, obs: Observation, lay: MpcLayout, z: np.ndarray, iters: int,
+    def _command(self, k: int, lay: MpcProblem, z: np.ndarray, x_now: np.ndarray, iters: int,
                  solve_time: float, statuses: list[str]) -> Command:
-        X, U, slacks = lay.split(z)
+        X, U, slacks = lay.split(z, x_now)
         self.layout = lay
-        self.plan = (X.copy(), U.copy())
-        self.plan_step = obs.step
+        self.plan = (X, U)
+        self.plan_step = k
         slack = float(np.max(slacks, initial=0.0))
         violation = lay.hard_violation(z)
         umax = self.model.max_input
         u = np.clip(U[0], -umax, umax)
         relaxed = slack > self.params.slack_tolerance
         msg = "hard QP" if lay is self.hard else f"L1 QP after {statuses[0]}; slack {slack:.3g}"
+        if statuses[-1].startswith("clarabel"):
+            msg += " (interior-point backup after OSQP's iteration cap)"
         return Command(u=u, kind=ACCELERATION, info=SolveInfo(
             status=RELAXED if relaxed else SOLVED, solver_status=statuses[-1],
             iterations=iters, solve_time=solve_time, slack=slack if relaxed else 0.0,
             violation=violation, message=msg))
 
-    def _fallback(self, obs: Observation, p: np.ndarray, v: np.ndarray, iters: int,
-                  solve_time: float, statuses: list[str]) -> Command:
-        umax = self.model.max_input
-        self._z = None
-        if self.plan is not None and self.plan_step == obs.step - 1 and self.params.horizon > 1:
-            X, U = self.plan
-            u = np.clip(U[1], -umax, umax)
-            how = "shifted previous plan"
-            # the shifted plan stays the linearisation source for the next step
-            self.plan = (np.concatenate([X[1:], X[-1:]]), np.concatenate([U[1:], U[-1:]]))
-            self.plan_step = obs.step
-        else:
-            u = braking_input(self.model, p, v)
-            how = "braking"
-            self.plan = None
+    def _candidate_fallback(self, k: int, Xc: np.ndarray, Uc: np.ndarray, x_now: np.ndarray,
+                            iters: int, solve_time: float, statuses: list[str]) -> Command:
+        X = np.concatenate([x_now[None], Xc])
+        self.plan = (X, Uc)
+        self.plan_step = k
+        return Command(u=Uc[0].copy(), kind=ACCELERATION, info=SolveInfo(
+            status=FALLBACK, solver_status=statuses[-1] if statuses else "", iterations=iters,
+            solve_time=solve_time, fallback=True, violation=0.0,
+            message=f"candidate fallback (shifted plan + braking, meets every row) after: "
+                    f"{', '.join(statuses)}"))
+
+    def _fallback(self, k: int, p: np.ndarray, v: np.ndarray, iters: int, solve_time: float,
+                  statuses: list[str]) -> Command:
+        u, _, _ = self.braking.brake(v)
+        self.plan = None
         return Command(u=u, kind=ACCELERATION, info=SolveInfo(
             status=FALLBACK, solver_status=statuses[-1] if statuses else "", iterations=iters,
             solve_time=solve_time, fallback=True, violation=0.0,
-            message=f"{how} fallback after: {', '.join(statuses)}"))
+            message=f"braking fallback after: {', '.join(statuses)}"))
 
 
 def build_mpc_qp(model: AgentModel, positions: np.ndarray, velocities: np.ndarray,
                  references: list[RefSample], obstacles=(), params: MpcParams | None = None,
-                 p_bar: np.ndarray | None = None) -> tuple[QpMatrices, MpcLayout]:
-    """The MPC QP of one step without solving it: references[j] is the reference at step
-    k + j (j = 0..h); p_bar (h, N, d): linearisation points (default p + j dt v)."""
+                 plan: np.ndarray | None = None) -> tuple[QpMatrices, MpcProblem, Linearisation]:
+    """The default MPC's QP of one step without solving it: references[j] is the reference at
+    step k + j (j = 0..h); plan (h, N, 2d): the states the rows are linearised at (default:
+    the braking trajectory from x(k), the candidate of a first step)."""
     params = params or MpcParams()
     h = params.horizon
-    table = ObstacleTable.build(obstacles if params.obstacles else (), model.dim,
-                                model.radius, params.backoff)
-    lay = MpcLayout(model, params, table, PairPattern(model.n_agents))
+    ctrl = MpcController(params)
+    ctrl.reset(ControlSetup(model=model, obstacles=tuple(obstacles),
+                            preview=lambda k: references[min(k, h)], n_steps=h + 1, seed=0))
     p = np.asarray(positions, float)
     v = np.asarray(velocities, float)
+    lay = ctrl.hard
     r_p = np.stack([s.positions for s in references[: h + 1]])
     r_v = np.stack([s.velocities for s in references[: h + 1]])
     a = np.stack([s.accelerations for s in references[:h]])
     q = lay.set_reference(r_p, r_v, a)
-    lay.state_bounds(p, v)
-    if p_bar is None:
-        steps = np.arange(1, h + 1)[:, None, None]
-        p_bar = p[None] + steps * model.dt * v[None]
-    lay.safety_rows(p_bar, model.dt)
-    return lay.matrices(q), lay
+    lay.set_state(p, v)
+    X = ctrl.candidate(0, p, v)[0] if plan is None else np.asarray(plan, float)
+    lin = ctrl.linearise(X, lay.tau)
+    lay.set_rows(lin)
+    return lay.matrices(q), lay, lin

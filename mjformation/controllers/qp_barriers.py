@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mjformation.geometry.base import Obstacle
+from mjformation.geometry.queries import ObstacleSet
 
 DEFAULT_BACKOFF = 1e-3  # [units] safety-row back-off, above the QP residual (1e-5 relative)
 
@@ -41,13 +42,21 @@ DEFAULT_BACKOFF = 1e-3  # [units] safety-row back-off, above the QP residual (1e
 @dataclass
 class ObstacleTable:
     """Static per-obstacle arrays: centers (n_o, d), bounding radii (n_o,), inflation
-    rho_o = margin + agent radius + backoff (n_o,), velocities (n_o, d) [units/s]."""
+    rho_o = margin + agent radius + backoff (n_o,), velocities (n_o, d) [units/s]; ``batch``:
+    the same obstacles as per-kind arrays (:class:`ObstacleSet`) for the batched queries
+    :meth:`halfspaces` and :meth:`segment_halfspaces`."""
 
     obstacles: Sequence[Obstacle]
     centers: np.ndarray
     bounding: np.ndarray
     inflate: np.ndarray
     velocities: np.ndarray
+    batch: ObstacleSet | None = None
+
+    def __post_init__(self) -> None:
+        if self.batch is None:
+            self.batch = ObstacleSet(self.obstacles, self.centers.shape[1])
+        self.moving = bool(np.any(self.velocities))
 
     @classmethod
     def build(cls, obstacles: Sequence[Obstacle], dim: int, agent_radius: float,
@@ -72,10 +81,138 @@ class ObstacleTable:
         self.obstacles = tuple(obstacles)
         for k, ob in enumerate(self.obstacles):
             self.centers[k] = np.asarray(ob.center, float)[: self.centers.shape[1]]
+        assert self.batch is not None
+        self.batch.refresh(self.obstacles)
 
     @property
     def count(self) -> int:
         return len(self.obstacles)
+
+    def halfspaces(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tangent half-spaces of every obstacle at every point, batched by kind.
+
+        points (M, d), or (M, L, d) paired (point [m, l] for obstacle l). Returns
+        (h (M, L), n (M, L, d)): h = sd - rho_o (the barrier value, exact) and the unit normal;
+        the half-space is n . x >= b with b = n . p - h, i.e. ``halfspace(p, rho_o)``.
+        """
+        assert self.batch is not None
+        sd, n = self.batch.distance_gradient(points)
+        return sd - self.inflate, n
+
+    def segment_halfspaces(self, p0: np.ndarray, p1: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Separating half-spaces of the segments [p0_m, p1_m] (M, d) from every inflated
+        obstacle: (h (M, L), n (M, L, d), s (M, L, d)) with s the segment point nearest to the
+        obstacle, h = sd(s) - rho_o and n the normal there; the half-space n . x >= n . s - h
+        contains the whole segment when h >= 0 (see ObstacleSet.segment_distance_gradient)."""
+        assert self.batch is not None
+        sd, n, s = self.batch.segment_distance_gradient(p0, p1)
+        return sd - self.inflate, n, s
+
+
+def select_slots(h: np.ndarray, k_slots: int) -> np.ndarray | None:
+    """(M, K) column indices of the K smallest barrier values h (M, L) per row, nearest first
+    (None when L <= K: slot k is obstacle k, no gathering needed)."""
+    m, n_l = h.shape
+    if n_l <= k_slots:
+        return None
+    if n_l <= 32:
+        return np.argsort(h, axis=1)[:, :k_slots]
+    idx = np.argpartition(h, k_slots - 1, axis=1)[:, :k_slots]
+    order = np.argsort(np.take_along_axis(h, idx, axis=1), axis=1)
+    return np.take_along_axis(idx, order, axis=1)
+
+
+def gather_slots(slots: np.ndarray, *arrays: np.ndarray) -> list[np.ndarray]:
+    """The entries of arrays (M, L, ...) at the slots (M, K): (M, K, ...) each, by one flat
+    index (``take_along_axis`` costs several microseconds of Python per call)."""
+    m, k = slots.shape
+    n_l = arrays[0].shape[1]
+    flat = (slots + n_l * np.arange(m)[:, None]).ravel()
+    return [a.reshape((m * n_l,) + a.shape[2:])[flat].reshape((m, k) + a.shape[2:])
+            for a in arrays]
+
+
+def segment_closest(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(s, t) (M,) in [0, 1]: the closest points a0 + s (a1 - a0), b0 + t (b1 - b0) of two
+    segments (rows of (M, d) arrays), the classical clamped solution (Ericson, Real-Time
+    Collision Detection, 5.1.9), vectorised; degenerate segments (points) are handled."""
+    d1, d2, r = a1 - a0, b1 - b0, a0 - b0
+    a = np.einsum("md,md->m", d1, d1)
+    e = np.einsum("md,md->m", d2, d2)
+    b = np.einsum("md,md->m", d1, d2)
+    c = np.einsum("md,md->m", d1, r)
+    f = np.einsum("md,md->m", d2, r)
+    eps = 1e-14
+    pa, pe = a > eps, e > eps
+    a_s, e_s = np.where(pa, a, 1.0), np.where(pe, e, 1.0)
+    denom = a * e - b * b
+    s = np.where(denom > eps * np.maximum(a * e, eps), (b * f - c * e) / np.where(
+        denom > 0.0, denom, 1.0), 0.0)
+    s = np.minimum(np.maximum(s, 0.0), 1.0)
+    t = (b * s + f) / e_s
+    s = np.where(t < 0.0, -c / a_s, np.where(t > 1.0, (b - c) / a_s, s))
+    s = np.where(pe, s, -c / a_s)  # b is a point: nearest point of a to it
+    s = np.where(pa, np.minimum(np.maximum(s, 0.0), 1.0), 0.0)
+    t = np.where(pa, t, f / e_s)  # a is a point: nearest point of b to it
+    t = np.where(pe, np.minimum(np.maximum(t, 0.0), 1.0), 0.0)
+    return s, t
+
+
+class Braking:
+    """:func:`ray_braking` and :func:`braking_lookahead` with the model's constants unpacked
+    once (the hot path calls them every step)."""
+
+    def __init__(self, A_axis: np.ndarray, B_axis: np.ndarray, max_input: float):
+        (_, self.a01), (_, self.a11) = np.asarray(A_axis, float).tolist()
+        self.b0, self.b1 = np.asarray(B_axis, float)[:, 0].tolist()
+        self.a = float(max_input)
+        self.w1 = self.a * self.b1 / self.a11  # fastest speed stopped in one step
+        self.beta_max = self.a11 / self.b1
+
+    def brake(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, c1, c2) of :func:`ray_braking` for velocities v (..., d)."""
+        w = np.abs(v).max(axis=-1)
+        beta = np.minimum(self.a / np.maximum(w, 1e-300), self.beta_max)
+        return -beta[..., None] * v, self.a01 - self.b0 * beta, self.a11 - self.b1 * beta
+
+    def lookahead(self, speed_bound: np.ndarray) -> np.ndarray:
+        """tau [s] of :func:`braking_lookahead` for speed bounds V (...,)."""
+        w = np.maximum(speed_bound, self.w1)
+        return (self.a01 * w - self.b0 * self.a) / ((1.0 - self.a11) * w + self.b1 * self.a)
+
+
+def ray_braking(A_axis: np.ndarray, B_axis: np.ndarray, max_input: float, v: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Proportional braking u = -beta v (..., d), beta = min(a / |v|_inf, a11 / b1): the
+    velocity shrinks along its own direction, so the agent stays on the ray p + s v, stopping
+    in one step when it can (|v|_inf <= a b1 / a11) and braking at full input |u|_inf = a
+    otherwise. Returns (u, c1, c2) with the per-agent (...,) factors p+ = p + c1 v,
+    v+ = c2 v (for a00 = 1, a10 = 0: the double integrator, damped or not)."""
+    (_, a01), (_, a11) = A_axis
+    b0, b1 = B_axis[:, 0]
+    w = np.max(np.abs(v), axis=-1)
+    beta = np.minimum(max_input / np.maximum(w, 1e-300), a11 / b1)
+    return -beta[..., None] * v, a01 - b0 * beta, a11 - b1 * beta
+
+
+def braking_lookahead(A_axis: np.ndarray, B_axis: np.ndarray, max_input: float,
+                      speed_bound: np.ndarray | float) -> np.ndarray:
+    """tau [s] with which {p, p + tau v} inside a convex set keeps every later position of the
+    :func:`ray_braking` trajectory inside it, for |v|_inf <= speed_bound V.
+
+    One braking step maps the look-ahead point q = p + tau v to q+ = p + (c1 + tau c2) v, so
+    the segments are nested, [p+, q+] in [p, q], iff c1 + tau c2 <= tau, i.e.
+    tau >= c1 / (1 - c2) = (a01 w - b0 a) / ((1 - a11) w + b1 a) at speed w > w1 = a b1 / a11
+    (full braking), and tau >= a01 - b0 a11 / b1 for w <= w1 (one-step stop). The bound is
+    non-decreasing in w, so tau = that expression at max(V, w1). Double integrator:
+    tau = max(V, a dt) / a - dt / 2 (e.g. dt 0.5, a 10, V 5: 0.25 = the one-step stop).
+    """
+    (_, a01), (_, a11) = A_axis
+    b0, b1 = B_axis[:, 0]
+    w = np.maximum(np.asarray(speed_bound, float), max_input * b1 / a11)
+    return (a01 * w - b0 * max_input) / ((1.0 - a11) * w + b1 * max_input)
 
 
 def nearest_slots(points: np.ndarray, table: ObstacleTable, k_slots: int, range_: float
@@ -131,11 +268,11 @@ def slot_halfspaces(points: np.ndarray, slots: np.ndarray, table: ObstacleTable,
 def unit_pairs(diff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(unit rows (M, d), norms (M,)) of diff (M, d); a zero row gets the first axis."""
     dist = np.sqrt(np.einsum("md,md->m", diff, diff))
-    n = np.zeros_like(diff)
-    ok = dist > 1e-12
-    n[ok] = diff[ok] / dist[ok, None]
-    if not np.all(ok):
-        n[~ok, 0] = 1.0
+    n = diff / np.maximum(dist, 1e-12)[:, None]
+    if dist.size and dist.min() <= 1e-12:
+        bad = dist <= 1e-12
+        n[bad] = 0.0
+        n[bad, 0] = 1.0
     return n, dist
 
 

@@ -6,10 +6,11 @@ The problem is the OSQP standard form
 
 set up once per run with a fixed sparsity pattern; each control step only ``update`` s the
 values that changed (q, l, u, and A's non-zeros in CSC order) and re-solves warm-started from
-the previous iterate (OSQP's own warm start; after an untrusted solve the last *trusted*
-primal/dual pair is restored first, so a failed step does not poison the next one). OSQP
-silently keeps its old data when it rejects an update (crossed bounds, wrong sizes); that is
-checked here and the next solve is then reported untrusted instead of solving stale data.
+the previous iterate (OSQP's own warm start, or primal / dual starts given to ``solve``; after
+an untrusted solve the last *trusted* primal/dual pair is restored first, so a failed step
+does not poison the next one). OSQP silently keeps its old data when it rejects an update
+(crossed bounds, wrong sizes): that is checked here and the next solve is then reported
+untrusted instead of solving stale data.
 
 Trust rule (``QpSolution.trusted``): status ``solved`` is trusted after a finite check;
 ``solved inaccurate`` is trusted only if the independent violation max(l - A z, A z - u, 0)
@@ -17,24 +18,29 @@ recomputed here from the matrices is <= ``accept_violation``; every other status
 max iterations, time limit, non-convex, unsolved) is not trusted. ``infeasible`` flags a
 primal-infeasibility certificate, which drives the controllers' relaxation ladders.
 
-Two-phase solve (``coarse_eps``, used by the MPC): QPs whose active rows have tiny authority
-(a tangent plane on the next position, which the input moves by only dt^2/2 u) have huge
-multipliers, and ADMM needs thousands of iterations to reach 1e-5 on them. Phase 1 runs ADMM
-to ``coarse_eps`` with OSQP's polishing (an exact KKT solve on the guessed active set); its
-answer is kept when polishing succeeded and the violation recomputed here is <=
-``polish_violation``; otherwise phase 2 continues from that iterate to the tight tolerance
-with the ordinary trust rule. One dummy variable with an active equality row is appended
-internally in this mode (invisible to callers): OSQP prints a line to stdout whenever it
-polishes a problem without active rows, and the dummy row keeps the active set non-empty.
+Two-phase solve (``coarse_eps``, used by the default controllers): QPs whose active rows have
+tiny authority (a tangent plane on the next position, which the input moves by only
+dt^2/2 u) have huge multipliers, and ADMM needs hundreds of iterations to reach 1e-5 on them.
+Phase 1 runs ADMM to ``coarse_eps`` with OSQP's polishing (an exact KKT solve on the guessed
+active set); its answer is kept when polishing succeeded and the violation recomputed here is
+<= ``polish_violation``; otherwise phase 2 continues from that iterate to the tight tolerance
+with the ordinary trust rule and without polishing. Phase 2 first resets rho to its initial
+value when phase 1's adaptation moved it by more than ``rho_reset_factor``: measured on the
+MPC h = 1 QPs of wave_many, a rho adapted to the coarse pass made 2 % of the phase-2 solves
+run into the 4000-iteration cap (from a fresh rho they take < 300). One dummy variable with
+an active equality row is appended internally in this mode (invisible to callers): OSQP
+prints a line to stdout whenever it polishes a problem without active rows, and the dummy
+row keeps the active set non-empty.
 
 Settings (``osqp_settings``): eps_abs = eps_rel = 1e-5 (the controllers add a 1e-3 back-off to
 their safety rows, far above the resulting residual), polishing off unless two-phase,
 adaptive rho on, termination checked every 5 iterations (warm-started control QPs converge in
-a few tens), verbose off.
+a few tens), verbose off; the controllers pass their own (see their ``Params``).
 
-Speed: the pybind extension object (``OSQP._solver``) is called directly for update/solve when
-present, skipping the Python wrapper's per-call bookkeeping (about 12 us per step, half of a
-small QP's whole solve); the public API is the fallback and gives identical results.
+Speed: the pybind extension object (``OSQP._solver``) is called directly for update/solve and
+the phase switches use prebuilt settings objects, skipping the Python wrapper's per-call
+bookkeeping (about 12 us per step, half of a small QP's whole solve); the row check A z uses
+the CSC pattern's own row/column arrays (one ``bincount``) rather than a scipy product.
 """
 
 from __future__ import annotations
@@ -48,6 +54,13 @@ import osqp
 import scipy.sparse as sp
 
 from mjformation.errors import SolverError
+
+try:  # optional interior-point backup for QPs where ADMM stalls (see OsqpQp)
+    import clarabel as _clarabel
+except ImportError:  # pragma: no cover - clarabel ships with cvxpy, not with the core deps
+    _clarabel = None
+
+BACKUP_AVAILABLE = _clarabel is not None
 
 OSQP_INF = 1e30  # OSQP_INFTY: bounds beyond this are "no bound"
 
@@ -91,7 +104,8 @@ class QpSolution:
     the module docstring); violation: max row violation of x recomputed from the matrices
     when the trust rule needs it (inf for a non-finite x, NaN otherwise: callers check the
     input they return with :func:`row_violation`); infeasible: OSQP returned a primal
-    infeasibility certificate (or the bounds crossed)."""
+    infeasibility certificate (or the bounds crossed); polished: the answer is phase 1's
+    polished one."""
 
     x: np.ndarray
     y: np.ndarray
@@ -102,6 +116,8 @@ class QpSolution:
     trusted: bool
     violation: float
     infeasible: bool
+    polished: bool = False
+    backup: bool = False
 
 
 class OsqpQp:
@@ -114,36 +130,51 @@ class OsqpQp:
         :func:`osqp_settings`); accept_violation: how far a ``solved inaccurate`` answer may
         violate the rows and still be trusted [row units]; coarse_eps: if given, the
         two-phase solve of the module docstring with that first tolerance; polish_violation:
-        the largest recomputed violation of a kept polished answer.
+        the largest recomputed violation of a kept polished answer; rho_reset_factor: see
+        the module docstring (0: never reset); backup: when OSQP's answer is untrusted but
+        not a primal-infeasibility certificate (the iteration cap, ADMM stalling on a
+        degenerate vertex), solve the same QP once with the interior-point solver Clarabel
+        (if installed) and trust it by its status ``Solved`` and the recomputed violation
+        (<= accept_violation); its solution also becomes OSQP's next warm start.
     """
 
     def __init__(self, P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, l: np.ndarray,
                  u: np.ndarray, settings: dict[str, Any] | None = None,
-                 accept_violation: float = 1e-4, coarse_eps: float | None = None,
-                 polish_violation: float = 1e-6):
+                 accept_violation: float = 1e-4,
+                 coarse_eps: float | tuple[float, ...] | None = None,
+                 polish_violation: float = 1e-6, rho_reset_factor: float = 5.0,
+                 backup: bool = False):
         self.P = sp.triu(sp.csc_matrix(P), format="csc")
         self.P.sort_indices()
         self.A = sp.csc_matrix(A, copy=True)
         self.A.sort_indices()
         self.n, self.m = self.A.shape[1], self.A.shape[0]
-        self.q = np.array(q, float)
-        self.l = np.maximum(np.array(l, float), -OSQP_INF)
-        self.u = np.minimum(np.array(u, float), OSQP_INF)
+        n, m, nnz = self.n, self.m, self.A.nnz
         self.accept_violation = float(accept_violation)
         self.settings = osqp_settings() if settings is None else dict(settings)
-        self.coarse_eps = coarse_eps
+        if coarse_eps is not None and not isinstance(coarse_eps, (tuple, list)):
+            coarse_eps = (float(coarse_eps),)
+        self.coarse_eps = None if coarse_eps is None else tuple(float(e) for e in coarse_eps)
         self.polish_violation = float(polish_violation)
+        self.rho_reset_factor = float(rho_reset_factor)
+        self.backup = bool(backup) and BACKUP_AVAILABLE
+        self.backup_solves = 0
         self._pad = coarse_eps is not None
         k = 1 if self._pad else 0
-        # internal buffers (with the dummy variable / row when padded)
-        self._q = np.zeros(self.n + k)
-        self._l = np.zeros(self.m + k)
-        self._u = np.zeros(self.m + k)
-        self._Ax = np.ones(self.A.nnz + k)
-        self._q[: self.n] = self.q
-        self._l[: self.m] = self.l
-        self._u[: self.m] = self.u
-        self._Ax[: self.A.nnz] = self.A.data
+        # internal buffers (with the dummy variable / row when padded); q, l, u are views
+        self._q = np.zeros(n + k)
+        self._l = np.zeros(m + k)
+        self._u = np.zeros(m + k)
+        self._Ax = np.ones(nnz + k)
+        self.q, self.l, self.u = self._q[:n], self._l[:m], self._u[:m]
+        self.q[:] = q
+        np.maximum(np.asarray(l, float), -OSQP_INF, out=self.l)
+        np.minimum(np.asarray(u, float), OSQP_INF, out=self.u)
+        self._Ax[:nnz] = self.A.data
+        self.A.data = self._Ax[:nnz]  # one buffer: what OSQP holds is what A z uses
+        # entry -> (row, column) of the CSC pattern, for A z by one bincount
+        self._rows = self.A.indices.astype(np.intp)
+        self._cols = np.repeat(np.arange(n, dtype=np.intp), np.diff(self.A.indptr))
         if self._pad:
             self._q[-1] = 1.0  # min zeta s.t. zeta = 0: multiplier -1, always active
             P_int = _append_unit(self.P)
@@ -151,9 +182,9 @@ class OsqpQp:
         else:
             P_int, A_int = self.P, self.A
         setup_settings = dict(self.settings)
-        if self._pad:
-            setup_settings.update(eps_abs=coarse_eps, eps_rel=coarse_eps, polishing=True)
-        self._tight = not self._pad
+        if self.coarse_eps is not None:
+            e0 = self.coarse_eps[0]
+            setup_settings.update(eps_abs=e0, eps_rel=e0, polishing=True)
         self._solver = osqp.OSQP()
         try:
             self._solver.setup(P_int, self._q, A_int, self._l, self._u, **setup_settings)
@@ -161,9 +192,32 @@ class OsqpQp:
             raise SolverError(f"OSQP setup failed ({type(exc).__name__}: {exc})") from exc
         ext = getattr(self._solver, "_solver", None)
         self._ext = ext if ext is not None and hasattr(ext, "update_data_vec") else None
+        self._rho0 = float(self.settings.get("rho", 0.1))
+        self._phase_settings: list[Any] | None = None
+        if self.coarse_eps is not None and self._ext is not None:
+            self._phase_settings = [self._settings_object(eps_abs=e, eps_rel=e, polishing=True)
+                                    for e in self.coarse_eps]
+            self._phase_settings.append(self._settings_object(
+                eps_abs=self.settings["eps_abs"], eps_rel=self.settings["eps_rel"],
+                polishing=False))
+        self._phase = -1 if self.coarse_eps is None else 0
         self._good: tuple[np.ndarray, np.ndarray] | None = None
         self._restore = False
         self._rejected = ""
+
+    def _settings_object(self, **changes: Any) -> Any:
+        """A copy of the solver's settings object with ``changes`` (for ext.update_settings)."""
+        cur = self._solver.settings
+        obj = type(cur)()
+        for name in dir(cur):
+            if not name.startswith("_"):
+                try:
+                    setattr(obj, name, getattr(cur, name))
+                except (AttributeError, TypeError):
+                    pass
+        for name, value in changes.items():
+            setattr(obj, name, value)
+        return obj
 
     # ------------------------------------------------------------------ data
     def update(self, q: np.ndarray | None = None, l: np.ndarray | None = None,
@@ -171,22 +225,17 @@ class OsqpQp:
         """New values: q (n,), l, u (m,), Ax (nnz(A),) in ``self.A.data`` order (see the
         module docstring on rejected updates)."""
         self._rejected = ""
-        n, m = self.n, self.m
         if q is not None:
-            self.q = np.array(q, float)
-            self._q[:n] = self.q
+            np.copyto(self.q, q)
         if l is not None:
-            self.l = np.maximum(l, -OSQP_INF)
-            self._l[:m] = self.l
+            np.maximum(l, -OSQP_INF, out=self.l)
         if u is not None:
-            self.u = np.minimum(u, OSQP_INF)
-            self._u[:m] = self.u
+            np.minimum(u, OSQP_INF, out=self.u)
         if Ax is not None:
             if len(Ax) != self.A.nnz:
                 raise SolverError(f"Ax has {len(Ax)} values for a pattern of {self.A.nnz}")
-            self.A.data[:] = Ax
-            self._Ax[: self.A.nnz] = Ax
-        if (l is not None or u is not None) and np.any(self.l > self.u):
+            np.copyto(self.A.data, Ax)
+        if (l is not None or u is not None) and (self.l > self.u).any():
             self._rejected = "crossed bounds (l > u)"
             return
         vec = q is not None or l is not None or u is not None
@@ -212,9 +261,17 @@ class OsqpQp:
                 kw["Ax"] = self._Ax
             self._solver.update(**kw)
 
-    def _warm(self, x: np.ndarray, y: np.ndarray | None = None) -> None:
+    def violation(self, z: np.ndarray) -> float:
+        """max_i max(l_i - (A z)_i, (A z)_i - u_i, 0) for this problem's current values."""
+        if self.m == 0:
+            return 0.0
+        az = np.bincount(self._rows, weights=self.A.data * z[self._cols], minlength=self.m)
+        return float(max(0.0, (self.l - az).max(), (az - self.u).max()))
+
+    def _warm(self, x: np.ndarray | None, y: np.ndarray | None = None) -> None:
         if self._pad:
-            x = np.concatenate([x, [0.0]])
+            if x is not None:
+                x = np.concatenate([x, [0.0]])
             if y is not None:
                 y = np.concatenate([y, [-1.0]])
         self._solver.warm_start(x=x, y=y)
@@ -223,11 +280,13 @@ class OsqpQp:
         self._warm(x, y)
 
     # ------------------------------------------------------------------ solve
-    def solve(self, x0: np.ndarray | None = None) -> QpSolution:
+    def solve(self, x0: np.ndarray | None = None, y0: np.ndarray | None = None
+              ) -> QpSolution:
         """Solve from the current values; see the module docstring for ``trusted``.
 
-        x0: an optional primal warm start (e.g. the previous plan shifted by one step); the
-        dual warm start stays OSQP's (or the last trusted one after a failure).
+        x0, y0: optional primal and dual warm starts (e.g. the previous plan and multipliers
+        shifted by one step); without y0 the dual warm start stays OSQP's (or the last trusted
+        one after a failure).
         """
         if self._rejected:
             return QpSolution(x=np.full(self.n, np.nan), y=np.full(self.m, np.nan),
@@ -235,52 +294,122 @@ class OsqpQp:
                               solve_time=0.0, trusted=False, violation=float("inf"),
                               infeasible=self._rejected.startswith("crossed"))
         if self._restore and self._good is not None:
-            self._warm(self._good[0] if x0 is None else x0, self._good[1])
-        elif x0 is not None:
-            self._warm(x0)
+            self._warm(self._good[0] if x0 is None else x0,
+                       self._good[1] if y0 is None else y0)
+        elif x0 is not None or y0 is not None:
+            self._warm(x0, y0)
         t0 = time.perf_counter()
         iters = 0
-        if self._pad:
-            # phase 1: coarse ADMM + polish (an exact KKT solve on the guessed active set)
-            if self._tight:
-                self._solver.update_settings(eps_abs=self.coarse_eps, eps_rel=self.coarse_eps)
-                self._tight = False
-            info, x, y = self._run()
-            iters += int(info.iter)
-            if int(info.status_val) == _SOLVED and int(info.status_polish) == 1 and \
-                    np.all(np.isfinite(x)):
-                violation = row_violation(self.A, x, self.l, self.u)
-                if violation <= self.polish_violation:
-                    return self._result(info, x, y, iters, t0, True, violation)
-            # phase 2: continue from this iterate to the tight tolerance
-            self._solver.update_settings(eps_abs=self.settings["eps_abs"],
-                                         eps_rel=self.settings["eps_rel"])
-            self._tight = True
+        if self.coarse_eps is not None:
+            # coarse ADMM + polish (an exact KKT solve on the guessed active set), then the
+            # next, finer tolerance from the same iterate
+            for phase in range(len(self.coarse_eps)):
+                if self._phase != phase:
+                    self._set_phase(phase)
+                info, x, y = self._run()
+                iters += int(info.iter)
+                if int(info.status_val) == _SOLVED and int(info.status_polish) == 1:
+                    violation = self.violation(x)
+                    if violation <= self.polish_violation and np.isfinite(violation):
+                        return self._result(info, x, y, iters, t0, True, violation, True)
+                elif int(info.status_val) != _SOLVED:
+                    # infeasible or stalled already at a coarse tolerance: a finer one will
+                    # not do better (the trust rule still applies to the answer)
+                    return self._finish(info, x, y, iters, t0)
+            # the tight tolerance from this iterate, without polishing
+            f = self.rho_reset_factor
+            if f > 0.0 and self._ext is not None:
+                rho = float(getattr(info, "rho_estimate", self._rho0))
+                if not self._rho0 / f <= rho <= self._rho0 * f:
+                    self._ext.update_rho(self._rho0)
+            self._set_phase(len(self.coarse_eps))
         info, x, y = self._run()
         iters += int(info.iter)
+        return self._finish(info, x, y, iters, t0)
+
+    def _backup_solve(self, sol: QpSolution, t0: float) -> QpSolution:
+        """The same QP by Clarabel (interior point: ~10 iterations whatever the active set's
+        degeneracy); rows with l = u are equalities, infinite bounds are dropped."""
+        l, u = self.l, self.u
+        eq = l == u
+        lo = (l > -OSQP_INF) & ~eq
+        hi = (u < OSQP_INF) & ~eq
+        A = self.A
+        Acl = sp.vstack([A[eq], -A[lo], A[hi]], format="csc")
+        b = np.concatenate([l[eq], -l[lo], u[hi]])
+        cones = [_clarabel.ZeroConeT(int(eq.sum())),
+                 _clarabel.NonnegativeConeT(int(lo.sum() + hi.sum()))]
+        st = _clarabel.DefaultSettings()
+        st.verbose = False
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-8
+        st.max_iter = 100
+        self.backup_solves += 1
+        try:
+            res = _clarabel.DefaultSolver(self.P, self.q.copy(), Acl, b, cones, st).solve()
+        except Exception:  # a Rust-side panic surfaces as an exception: keep OSQP's answer
+            return sol
+        x = np.array(res.x, float)
+        status = str(res.status)
+        if x.shape != (self.n,) or not np.all(np.isfinite(x)):
+            return sol
+        violation = self.violation(x)
+        trusted = status in ("Solved", "AlmostSolved") and violation <= self.accept_violation
+        if not trusted:
+            return sol
+        z = np.array(res.z, float)
+        ne, nl = int(eq.sum()), int(lo.sum())
+        y = np.zeros(self.m)
+        y[eq] = z[:ne]
+        y[lo] = -z[ne: ne + nl]
+        y[hi] = z[ne + nl:]
+        self._good = (x, y)
+        self._restore = True  # OSQP's own iterate is stale: start the next solve from this one
+        return QpSolution(x=x, y=y, status=f"clarabel {status.lower()}", status_val=_SOLVED,
+                          iterations=sol.iterations + int(res.iterations),
+                          solve_time=time.perf_counter() - t0, trusted=True,
+                          violation=violation, infeasible=False, backup=True)
+
+    def _finish(self, info: Any, x: np.ndarray, y: np.ndarray, iters: int, t0: float
+                ) -> QpSolution:
         code = int(info.status_val)
         finite = bool(np.all(np.isfinite(x)))
         violation = float("nan")
         if not finite:
             violation = float("inf")
         elif code == _INACCURATE:  # only then is the check part of the trust rule
-            violation = row_violation(self.A, x, self.l, self.u)
+            violation = self.violation(x)
         trusted = finite and (code == _SOLVED
                               or (code == _INACCURATE and violation <= self.accept_violation))
-        return self._result(info, x, y, iters, t0, trusted, violation)
+        sol = self._result(info, x, y, iters, t0, trusted, violation)
+        if not trusted and self.backup and code not in _PRIMAL_INFEASIBLE:
+            return self._backup_solve(sol, t0)
+        return sol
+
+    def _set_phase(self, phase: int) -> None:
+        assert self.coarse_eps is not None
+        if self._phase_settings is not None:
+            self._ext.update_settings(self._phase_settings[phase])
+        elif phase < len(self.coarse_eps):
+            e = self.coarse_eps[phase]
+            self._solver.update_settings(eps_abs=e, eps_rel=e, polishing=True)
+        else:
+            self._solver.update_settings(eps_abs=self.settings["eps_abs"],
+                                         eps_rel=self.settings["eps_rel"], polishing=False)
+        self._phase = phase
 
     def _run(self) -> tuple[Any, np.ndarray, np.ndarray]:
         if self._ext is not None:
             self._ext.solve()
             info = self._ext.info
-            x, y = self._ext.solution.x, self._ext.solution.y
+            sol = self._ext.solution
+            x, y = sol.x, sol.y
         else:
             res = self._solver.solve(raise_error=False)
             info, x, y = res.info, res.x, res.y
-        return info, np.array(x[: self.n]), np.array(y[: self.m])
+        return info, x[: self.n].copy(), y[: self.m].copy()
 
     def _result(self, info: Any, x: np.ndarray, y: np.ndarray, iters: int, t0: float,
-                trusted: bool, violation: float) -> QpSolution:
+                trusted: bool, violation: float, polished: bool = False) -> QpSolution:
         elapsed = time.perf_counter() - t0
         code = int(info.status_val)
         if trusted:
@@ -288,7 +417,8 @@ class OsqpQp:
         self._restore = not trusted
         return QpSolution(x=x, y=y, status=str(info.status), status_val=code,
                           iterations=iters, solve_time=elapsed, trusted=trusted,
-                          violation=violation, infeasible=code in _PRIMAL_INFEASIBLE)
+                          violation=violation, infeasible=code in _PRIMAL_INFEASIBLE,
+                          polished=polished)
 
 
 def _append_unit(M: sp.csc_matrix) -> sp.csc_matrix:

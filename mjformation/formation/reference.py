@@ -212,12 +212,56 @@ def defaulted_params(kind: str, raw: Mapping[str, Any], dim: int, file: str | No
                                 f"{key}.points", pts)
         if not np.all(np.isfinite(arr)):
             raise ScenarioError("waypoints must be finite", file, f"{key}.points", pts)
-    for k in ("length", "block", "period", "half_period", "speed"):
-        if k in out and out[k] is not None:
-            v = out[k]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) \
-                    or v <= 0:
-                raise ScenarioError("must be a positive number", file, f"{key}.{k}", v)
+    def number(k: str, positive: bool = False, integer: bool = False) -> None:
+        v = out[k]
+        if isinstance(v, str):
+            try:
+                v = out[k] = float(v)  # YAML 1.1 reads 1e-3 as a string
+            except ValueError:
+                pass
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise ScenarioError("must be a finite number", file, f"{key}.{k}", v)
+        if positive and v <= 0:
+            raise ScenarioError("must be positive", file, f"{key}.{k}", v)
+        if integer and float(v) != int(v):
+            raise ScenarioError("must be a whole number", file, f"{key}.{k}", v)
+
+    for k in ("length", "block"):
+        if k in out:
+            number(k, positive=True, integer=True)
+    for k in ("period", "half_period", "speed", "radius"):
+        if k in out:
+            number(k, positive=True)
+    for k in ("forward", "amplitude", "pitch"):
+        if k in out:
+            number(k)
+    for k in ("start", "velocity", "position"):
+        v = out.get(k)
+        if v is None:
+            continue
+        if not isinstance(v, (list, tuple)) or len(v) != dim or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+                for x in v):
+            raise ScenarioError(f"must be a list of {dim} finite numbers", file, f"{key}.{k}",
+                                v)
+    if "amplitudes" in out:
+        a = out["amplitudes"]
+        if not isinstance(a, (list, tuple)) or not a or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+                for x in a):
+            raise ScenarioError("must be a non-empty list of finite numbers", file,
+                                f"{key}.amplitudes", a)
+    if "shift_blocks" in out:
+        b = out["shift_blocks"]
+        ok = isinstance(b, (list, tuple)) and all(
+            isinstance(r, (list, tuple)) and len(r) == 3
+            and all(isinstance(x, int) and not isinstance(x, bool) for x in r) and r[0] <= r[1]
+            for r in b)
+        if not ok:
+            raise ScenarioError("must be a list of [first_step, last_step, shift] integer "
+                                "triples", file, f"{key}.shift_blocks", b)
+    if "loop" in out and not isinstance(out["loop"], bool):
+        raise ScenarioError("must be true or false", file, f"{key}.loop", out["loop"])
     return out
 
 

@@ -30,6 +30,67 @@ from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
 from mjformation.geometry.base import BoundarySamples
 
 
+def boxes_distance_gradient(centers: np.ndarray, rotations: np.ndarray, half_sizes: np.ndarray,
+                            p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched box queries: sd (..., L) and gradient g (..., L, d), the same formulas as
+    :class:`Box` (local q = R_l^T (p - c_l), e = |q| - h_l, phi = |max(e, 0)| + min(max e, 0)).
+
+    p: (..., L, d) (point p[..., l] against box l) or broadcastable, e.g. (M, 1, d);
+    centers (L, d), rotations (L, d, d) (columns = box axes), half_sizes (L, d).
+    Outside the gradient is sign(q) max(e, 0) / |max(e, 0)| rotated back; on or inside the
+    surface (|max(e, 0)| <= 1e-12) it is the normal of the face k = argmax e.
+    """
+    q = np.einsum("...lk,lkj->...lj", p - centers, rotations)
+    e = np.abs(q) - half_sizes
+    out = np.maximum(e, 0.0)
+    dout = np.sqrt(np.einsum("...k,...k->...", out, out))
+    sd = dout + np.minimum(e.max(axis=-1), 0.0)
+    sgn = np.where(q >= 0.0, 1.0, -1.0)
+    g = sgn * out / np.maximum(dout, 1e-12)[..., None]
+    on = dout <= 1e-12
+    if on.any():
+        face = np.zeros_like(g)
+        np.put_along_axis(face, e.argmax(axis=-1)[..., None], 1.0, axis=-1)
+        g = np.where(on[..., None], face * sgn, g)
+    return sd, np.einsum("...lj,lkj->...lk", g, rotations)
+
+
+def boxes_segment_parameter(centers: np.ndarray, rotations: np.ndarray, half_sizes: np.ndarray,
+                            p0: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """lam (M, L) in [0, 1] minimising the distance from p0 + lam delta (segments (M, d)) to
+    each box l outside it, exactly.
+
+    In the box frame q(lam) = q0 + lam dq and F(lam) = sum_k max(|q_k| - h_k, 0)^2 (the squared
+    outside distance) is convex and C^1 with a piecewise linear derivative
+    F'(lam) = 2 sum_k max(|q_k| - h_k, 0) sign(q_k) dq_k, whose breakpoints are the lam where
+    q_k = +-h_k. F' is evaluated at 0, 1 and every breakpoint in between (sorted); the root
+    lies between the first two consecutive candidates where F' changes sign and, F' being
+    linear there, is found by one interpolation. (A segment that enters the box gets its
+    entry point: any point of zero outside distance.)
+    """
+    q0 = np.einsum("mlk,lkj->mlj", p0[:, None, :] - centers, rotations)  # (M, L, d)
+    dq = np.einsum("mk,lkj->mlj", delta, rotations)
+    safe = np.where(np.abs(dq) > 1e-15, dq, np.inf)  # no motion along k: no breakpoint
+    brk = np.concatenate([(half_sizes - q0) / safe, (-half_sizes - q0) / safe], axis=-1)
+    m, n_l = q0.shape[:2]
+    cand = np.concatenate([np.zeros((m, n_l, 1)), np.ones((m, n_l, 1)),
+                           np.minimum(np.maximum(brk, 0.0), 1.0)],
+                          axis=-1)
+    cand.sort(axis=-1)  # (M, L, C)
+    q = q0[:, :, None, :] + cand[..., None] * dq[:, :, None, :]  # (M, L, C, d)
+    ex = np.maximum(np.abs(q) - half_sizes[:, None, :], 0.0)
+    fp = np.einsum("mlck,mlk->mlc", ex * np.sign(q), dq)  # F'/2 at the candidates
+    pos = fp >= 0.0
+    i = np.argmax(pos, axis=-1)[..., None]  # first candidate with F' >= 0 (0 if none)
+    none = ~pos[..., -1]  # F'(1) < 0: the minimum is at lam = 1
+    i0 = np.maximum(i - 1, 0)
+    c0, c1 = np.take_along_axis(cand, i0, -1)[..., 0], np.take_along_axis(cand, i, -1)[..., 0]
+    f0, f1 = np.take_along_axis(fp, i0, -1)[..., 0], np.take_along_axis(fp, i, -1)[..., 0]
+    den = f1 - f0
+    lam = np.where(den > 0.0, c0 - f0 * (c1 - c0) / np.where(den > 0.0, den, 1.0), c1)
+    return np.where(none, 1.0, np.minimum(np.maximum(lam, 0.0), 1.0))
+
+
 class Box(Shape):
     """Box of ``half_sizes`` (d,) [units] centred at ``center`` (d,), rotated by ``euler_deg``.
 

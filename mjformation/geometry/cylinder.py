@@ -31,6 +31,38 @@ from mjformation.geometry.base import BoundarySamples
 from mjformation.geometry.sphere import ball_distance, ball_gradient, ball_samples
 
 
+def cylinders_distance_gradient(centers: np.ndarray, rotations: np.ndarray, radii: np.ndarray,
+                                half_heights: np.ndarray, p: np.ndarray
+                                ) -> tuple[np.ndarray, np.ndarray]:
+    """Batched 3-D cylinder queries: sd (..., L) and gradient g (..., L, 3), the formulas of
+    :class:`Cylinder` (local q = R_l^T (p - c_l), rho = |q_xy|, e_r = rho - r, e_z = |q_z| - H).
+
+    p: (..., L, 3) (point p[..., l] against cylinder l) or broadcastable; centers (L, 3),
+    rotations (L, 3, 3), radii, half_heights (L,). Outside the gradient is
+    [e_r+ u_r, sign(q_z) e_z+] / |(e_r+, e_z+)|, u_r the unit radial direction ((1, 0) on
+    the axis); on or inside the surface the side normal (e_r >= e_z) or the cap normal.
+    """
+    q = np.einsum("...lk,lkj->...lj", p - centers, rotations)
+    rho = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2)
+    on_axis = rho <= 1e-12
+    inv = 1.0 / np.maximum(rho, 1e-12)
+    ux = np.where(on_axis, 1.0, q[..., 0] * inv)
+    uy = np.where(on_axis, 0.0, q[..., 1] * inv)
+    er = rho - radii
+    ez = np.abs(q[..., 2]) - half_heights
+    erp, ezp = np.maximum(er, 0.0), np.maximum(ez, 0.0)
+    dout = np.sqrt(erp * erp + ezp * ezp)
+    sd = dout + np.minimum(np.maximum(er, ez), 0.0)
+    sz = np.where(q[..., 2] >= 0.0, 1.0, -1.0)
+    out = dout > 1e-12
+    inv_d = 1.0 / np.maximum(dout, 1e-12)
+    side = er >= ez
+    gr = np.where(out, erp * inv_d, np.where(side, 1.0, 0.0))  # radial component
+    gz = np.where(out, ezp * inv_d, np.where(side, 0.0, 1.0)) * sz
+    g = np.stack([gr * ux, gr * uy, gz], axis=-1)
+    return sd, np.einsum("...lj,lkj->...lk", g, rotations)
+
+
 class Cylinder(Shape):
     """Cylinder of ``radius`` and ``height`` [units] centred at ``center`` (d,).
 

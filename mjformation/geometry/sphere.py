@@ -30,6 +30,33 @@ def ball_gradient(center: np.ndarray, p: np.ndarray) -> np.ndarray:
     return unit_rows(p - center, fallback)[0]
 
 
+def balls_distance_gradient(centers: np.ndarray, radii: np.ndarray, p: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Batched ball queries: sd (..., L) = |p - c_l| - r_l and its gradient g (..., L, d).
+
+    p: (..., L, d) (point p[..., l] against ball l) or broadcastable, e.g. (M, 1, d) for every
+    point against every ball; centers (L, d), radii (L,). At a centre (|p - c| <= 1e-12, where
+    the direction is undefined) the gradient is the first axis, as in :func:`ball_gradient`.
+    """
+    diff = p - centers
+    dist = np.sqrt(np.einsum("...d,...d->...", diff, diff))
+    g = diff / np.maximum(dist, 1e-12)[..., None]
+    if dist.size and dist.min() <= 1e-12:
+        g[dist <= 1e-12] = np.eye(diff.shape[-1])[0]
+    return dist - radii, g
+
+
+def balls_segment_parameter(centers: np.ndarray, p0: np.ndarray, delta: np.ndarray
+                            ) -> np.ndarray:
+    """lam (M, L) in [0, 1]: the point p0 + lam delta of each segment (M rows of p0, delta
+    (M, d)) nearest to each ball centre (L, d), lam = clip((c - p0).delta / |delta|^2, 0, 1)
+    (0 for a degenerate segment). It minimises the ball's signed distance on the segment."""
+    dd = np.einsum("md,md->m", delta, delta)
+    t = np.einsum("mld,md->ml", centers[None] - p0[:, None], delta)
+    lam = t / np.maximum(dd, 1e-300)[:, None]
+    return np.minimum(np.maximum(lam, 0.0), 1.0)
+
+
 def ball_samples(center: np.ndarray, radius: float, n_points: int) -> BoundarySamples:
     """Fibonacci lattice on the sphere (3-D) or n equal arcs of the circle (2-D)."""
     if len(center) == 3:
@@ -69,6 +96,12 @@ class Sphere(Shape):
 
     def nearest_point(self, p: np.ndarray) -> np.ndarray:
         return self._center + self.radius * self.gradient(p)
+
+    def halfspace(self, p: np.ndarray, inflate: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(n, b) with n = grad phi(p) and b = n . c + r + inflate (the tangent plane at the
+        nearest surface point q = c + r n, one gradient evaluation)."""
+        n = self.gradient(p)
+        return n, n @ self._center + (self.radius + inflate)
 
     def boundary_samples(self, n_points: int) -> BoundarySamples:
         return ball_samples(self._center, self.radius, n_points)

@@ -287,12 +287,7 @@ def _reference(raw: Any, file: str, dim: int) -> S.ReferenceConfig:
     _positive(time_unit, file, "reference.time_unit")
     if not isinstance(kind, str):
         raise ScenarioError("must be a string", file, "reference.kind", kind)
-    params = defaulted_params(kind, raw, dim, file)
-    for k in ("start", "velocity", "position"):
-        if params.get(k) is not None:
-            v = params[k]
-            if not isinstance(v, list) or len(v) != dim or not all(_is_number(x) for x in v):
-                raise ScenarioError(f"must be a list of {dim} numbers", file, f"reference.{k}", v)
+    defaulted_params(kind, raw, dim, file)  # every parameter checked here, before any work
     return S.ReferenceConfig(kind=kind, time_unit=time_unit, params=types.MappingProxyType(raw))
 
 
