@@ -102,3 +102,15 @@ def test_run_writes_video_with_expected_frames(tmp_path):
     assert frames == expected
     for name in ("metrics.json", "trajectory.npz", "top_view.png", "metrics.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+@pytest.mark.parametrize("name,bound", [("straight_none", 1e-6), ("wave_none", 0.5),
+                                        ("shifting_wave_none", 0.5), ("helix_3d", 0.05)])
+@pytest.mark.parametrize("plant", ["linear", "mujoco"])
+def test_lqr_tracks_the_slots(name, bound, plant):
+    """Full-length LQR runs converge to the moving slots (a wave's curvature leaves a small
+    lag: LQR has no preview of the reference acceleration changes)."""
+    m = run(load_scenario(SCENES / f"{name}.yaml"), controller="lqr", plant=plant).metrics
+    assert m["formation_error"]["final"] < bound
+    assert m["formation_error"]["final"] < 0.05 * max(m["formation_error"]["max"], 1e-9) \
+        or m["formation_error"]["final"] < bound
