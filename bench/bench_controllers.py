@@ -3,22 +3,27 @@
 Cases (targets from the project brief):
   * 5 agents, thesis wave, many obstacles (scenes/wave_many.yaml on the linear plant, 200
     steps, closed loop): MPC h=10 (<= 1 ms), MPC h=1 (<= 0.2 ms), CLF-CBF (<= 0.1 ms),
-    LQR (<= 0.01 ms); the time is the wall time of one controller call (everything it does:
-    broad phase, rows, OSQP update and solve, checks);
-  * the same QPs written in cvxpy (Parameters, DPP, OSQP backend, the same tolerances),
-    solved at the same states along the closed loop, timed per ``Problem.solve`` (parameter
-    assignment included, the row computation excluded, which favours cvxpy); ratio = cvxpy /
-    ours (target >= 15x for MPC h=10 and CLF-CBF); printed with both our two-phase default
-    and our single-phase solve at cvxpy's exact OSQP settings;
+    LQR (<= 0.01 ms); the time is one whole controller call (linearisation, rows, OSQP update
+    and solve, checks). Each case runs ``REPEATS`` times; printed: the median over repeats of
+    the per-run median wall time per step, its range over repeats, and the same for the
+    thread CPU time (``time.thread_time``: less sensitive to other processes on a shared VM);
+  * the same QPs written in cvxpy: one ``Variable`` z, sparse ``Parameter`` s with our exact
+    sparsity pattern for A (equality, one-sided and two-sided rows), our P, ``Parameter`` q
+    and bounds; OSQP backend, eps_abs = eps_rel = 1e-5, warm start, polishing off; solved at
+    the states of our closed loop, timed per ``Problem.solve`` with the parameter assignment
+    (our row computation excluded, which favours cvxpy); ratio = cvxpy / ours, target >= 15x
+    for MPC h=10 and CLF-CBF. Our single-phase solve at cvxpy's exact settings is printed too;
   * CLF-CBF with agent-agent barriers for 20, 50 and 100 agents (grid formation through a
     field of spheres and boxes, dt = 0.1; 100 agents <= 10 ms).
 
-Run: ``.venv/bin/python bench/bench_controllers.py`` (needs the ``bench`` extra for cvxpy;
-without it the cvxpy column is skipped).
+Run: ``.venv/bin/python bench/bench_controllers.py [--repeats R] [--quick]`` (needs the
+``bench`` extra for cvxpy; without it the cvxpy column is skipped).
 """
 
 from __future__ import annotations
 
+import argparse
+import os
 import statistics
 import time
 from pathlib import Path
@@ -34,6 +39,7 @@ from mjformation.scenario.initial import initial_state
 from mjformation.scenario.load import load_scenario, load_scenario_dict
 
 ROOT = Path(__file__).resolve().parents[1]
+EPS = 1e-5
 
 try:
     import cvxpy as cp
@@ -59,130 +65,82 @@ class Loop:
                             time_unit=self.reference.time_unit)
 
     def run(self, ctrl, steps=None, hook=None):
+        """(wall times, cpu times, statuses, iterations) per step."""
         ctrl.reset(self.setup())
         m = ctrl.linear_model(self.model)
         (a00, a01), (a10, a11) = m.A_axis
         b0, b1 = m.B_axis[:, 0]
         p, v = self.p0.copy(), self.v0.copy()
-        times, statuses = [], []
+        wall, cpu, statuses, iters = [], [], [], []
         for k in range(steps or self.sc.sim.steps):
             obs = Observation(k, k * self.dt, p, v, self.reference.at_step(k, self.dt),
                               self.obstacles)
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             cmd = ctrl(obs)
-            times.append(time.perf_counter() - t0)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             statuses.append(cmd.info.status)
+            iters.append(cmd.info.iterations)
             if hook is not None:
                 hook(ctrl, obs, cmd)
             p, v = a00 * p + a01 * v + b0 * cmd.u, a10 * p + a11 * v + b1 * cmd.u
-        return times, statuses
+        return wall, cpu, statuses, iters
 
 
-# ---------------------------------------------------------------- cvxpy twins
-class CvxClfCbf:
-    """The CLF-CBF stage-0 QP in cvxpy: min |u - u_nom|^2 + p_s s^2 s.t. g'u - s <= c,
-    lo <= u <= hi, G u >= b (the barrier rows, dense Parameter)."""
+# ---------------------------------------------------------------- cvxpy twin
+class CvxTwin:
+    """Our QP (QpMatrices: P, q, A, l, u) in cvxpy with the same variables and rows: sparse
+    Parameters with our pattern for the equality, lower-only, upper-only and two-sided rows
+    (classified from the first QP: l = u, u = inf, l = -inf and the rest), our P, Parameter q
+    and bounds (an inactive row's infinite bound becomes -1e6, cvxpy parameters are finite)."""
 
-    def __init__(self, lay):
-        nu, m0 = lay.nu, lay.m0
-        self.lay = lay
-        self.u, self.s = cp.Variable(nu), cp.Variable()
-        self.unom = cp.Parameter(nu)
-        self.g, self.c = cp.Parameter(nu), cp.Parameter()
-        self.lo, self.hi = cp.Parameter(nu), cp.Parameter(nu)
-        self.G = cp.Parameter((m0 - 1 - nu, nu))
-        self.b = cp.Parameter(m0 - 1 - nu)
-        obj = cp.sum_squares(self.u - self.unom) + lay.params.clf_slack_weight * cp.square(self.s)
-        cons = [self.g @ self.u - self.s <= self.c, self.u >= self.lo, self.u <= self.hi,
-                self.G @ self.u >= self.b]
+    def __init__(self, qp):
+        l, u = qp.l, qp.u
+        self.eq = np.isfinite(l) & (l == u)
+        self.lo = ~self.eq & ~np.isfinite(u)
+        self.hi = ~self.eq & ~self.lo & ~np.isfinite(l)
+        self.two = ~(self.eq | self.lo | self.hi)
+        n = qp.A.shape[1]
+        self.z = cp.Variable(n)
+        self.q = cp.Parameter(n)
+        P = qp.P.toarray()
+        P = P + np.triu(P, 1).T
+        cons, self.blocks = [], []
+        for mask, kind in ((self.eq, "eq"), (self.lo, "lo"), (self.hi, "hi"), (self.two, "2")):
+            if not mask.any():
+                continue
+            sub = qp.A[mask].tocoo()
+            Ap = cp.Parameter(sub.shape, sparsity=(sub.row, sub.col))
+            lo = cp.Parameter(int(mask.sum()))
+            hi = cp.Parameter(int(mask.sum())) if kind == "2" else None
+            expr = Ap @ self.z
+            if kind == "eq":
+                cons.append(expr == lo)
+            elif kind == "lo":
+                cons.append(expr >= lo)
+            elif kind == "hi":
+                cons.append(expr <= lo)
+            else:
+                cons += [expr >= lo, expr <= hi]
+            self.blocks.append((mask, kind, Ap, lo, hi))
+        obj = 0.5 * cp.quad_form(self.z, P, assume_PSD=True) + self.q @ self.z
         self.prob = cp.Problem(cp.Minimize(obj), cons)
         assert self.prob.is_dpp()
 
-    def solve(self, vals, eps):
-        qp = self.lay.matrices(vals)
-        A = qp.A.toarray()
-        nu = self.lay.nu
+    def solve(self, qp) -> float:
         t0 = time.perf_counter()
-        self.unom.value = vals.u_nom.ravel()
-        self.g.value = A[0, :nu]
-        self.c.value = float(qp.u[0])
-        self.lo.value, self.hi.value = qp.l[1: nu + 1], qp.u[1: nu + 1]
-        self.G.value = A[nu + 1:, :nu]
-        self.b.value = np.maximum(qp.l[nu + 1:], -1e6)  # inactive rows: far-away bound
-        self.prob.solve(solver=cp.OSQP, warm_start=True, eps_abs=eps, eps_rel=eps,
+        self.q.value = qp.q
+        for mask, kind, Ap, lo, hi in self.blocks:
+            Ap.value_sparse = qp.A[mask].tocoo()
+            if kind == "hi":
+                lo.value = np.minimum(qp.u[mask], 1e6)
+            else:
+                lo.value = np.maximum(qp.l[mask], -1e6)
+            if hi is not None:
+                hi.value = np.minimum(qp.u[mask], 1e6)
+        self.prob.solve(solver=cp.OSQP, warm_start=True, eps_abs=EPS, eps_rel=EPS,
                         max_iter=4000, polish=False, adaptive_rho=True)
-        return time.perf_counter() - t0, self.u.value
-
-
-class CvxMpc:
-    """The MPC hard QP in cvxpy (absolute coordinates): X (h+1, N n), U (h, N d),
-    dynamics with the constant block matrices, box and velocity bounds, half-space rows
-    G_j p_j >= b_j per step (dense Parameters)."""
-
-    def __init__(self, lay, model):
-        h, N, d = lay.h, lay.N, lay.d
-        n = 2 * d
-        self.lay = lay
-        A, B = model.stacked_matrices  # (N n, N n), (N n, N d)
-        self.X = cp.Variable((h + 1, N * n))
-        self.U = cp.Variable((h, N * d))
-        self.x0 = cp.Parameter(N * n)
-        self.R = cp.Parameter((h + 1, N * n))
-        self.a = cp.Parameter((h, N * d))
-        self.vb = cp.Parameter((h, N * d))
-        rows = N * lay.K + lay.M
-        self.G = [cp.Parameter((max(rows, 1), N * d)) for _ in range(h)]
-        self.b = [cp.Parameter(max(rows, 1)) for _ in range(h)]
-        wq = np.tile(np.concatenate([np.full(d, lay.wp), np.full(d, lay.wv)]), N)
-        pos = np.array([i * n + c for i in range(N) for c in range(d)])
-        vel = pos + d
-        cost = 0
-        cons = [self.X[0] == self.x0]
-        for j in range(h):
-            cons.append(self.X[j + 1] == A @ self.X[j] + B @ self.U[j])
-            cons += [cp.abs(self.U[j]) <= model.max_input,
-                     cp.abs(self.X[j + 1][vel]) <= self.vb[j],
-                     self.G[j] @ self.X[j + 1][pos] >= self.b[j]]
-            cost += cp.sum(cp.multiply(wq, cp.square(self.X[j + 1] - self.R[j + 1])))
-            cost += lay.wu * cp.sum_squares(self.U[j] - self.a[j])
-        self.prob = cp.Problem(cp.Minimize(cost), cons)
-        self.pos = pos
-        assert self.prob.is_dpp()
-
-    def solve(self, ctrl, obs, eps):
-        lay = ctrl.hard
-        h, N, d, K, M = lay.h, lay.N, lay.d, lay.K, lay.M
-        rows = ctrl.last_rows
-        t0 = time.perf_counter()
-        self.x0.value = np.concatenate([obs.positions, obs.velocities], axis=1).ravel()
-        self.R.value = lay.R.reshape(h + 1, -1)
-        self.a.value = lay.a.reshape(h, -1)
-        vb = lay.u[lay.row_v: lay.row_v + h * N * d].reshape(h, N, d) + lay.R[1:, :, d:]
-        self.vb.value = vb.reshape(h, -1)
-        for j in range(h):
-            G = np.zeros((max(N * K + M, 1), N * d))
-            b = np.full(max(N * K + M, 1), -1e6)
-            if K:
-                nrm, off, act = (rows["obstacle_normal"][j], rows["obstacle_offset"][j],
-                                 rows["obstacle_active"][j])
-                for i in range(N):
-                    for s in range(K):
-                        G[i * K + s, i * d:(i + 1) * d] = nrm[i, s]
-                        if act[i, s]:
-                            b[i * K + s] = off[i, s]
-            if M:
-                nrm, act = rows["pair_normal"][j], rows["pair_active"][j]
-                for mm, (i, l) in enumerate(zip(lay.pairs.I, lay.pairs.J, strict=True)):
-                    G[N * K + mm, i * d:(i + 1) * d] = nrm[mm]
-                    G[N * K + mm, l * d:(l + 1) * d] = -nrm[mm]
-                    if act[mm]:
-                        b[N * K + mm] = lay.c_pair
-            self.G[j].value, self.b[j].value = G, b
-        t_build = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        self.prob.solve(solver=cp.OSQP, warm_start=True, eps_abs=eps, eps_rel=eps,
-                        max_iter=4000, polish=False, adaptive_rho=True)
-        return time.perf_counter() - t0, t_build, self.U.value[0].reshape(N, d)
+        return time.perf_counter() - t0
 
 
 # ---------------------------------------------------------------- helpers
@@ -190,11 +148,19 @@ def med(xs) -> float:
     return statistics.median(xs[2:] if len(xs) > 4 else xs)
 
 
-def line(name: str, seconds: float, target: float | None = None, extra: str = "") -> None:
-    out = f"{name:<52s} {seconds * 1e3:9.4f} ms"
-    if target is not None:
-        out += f"   target {target * 1e3:7.3f} ms   x target {seconds / target:6.2f}"
-    print(out + extra)
+def fmt_ms(x: float) -> str:
+    return f"{x * 1e3:8.4f}"
+
+
+def calibration() -> str:
+    a = np.random.default_rng(0).random(64)
+    t0 = time.perf_counter()
+    for _ in range(20000):
+        np.subtract(a, 1.0)
+    small = (time.perf_counter() - t0) / 20000
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return (f"machine: {os.cpu_count()} cores, load average {load:.2f}; a small numpy op "
+            f"(64-element subtract) {small * 1e6:.2f} us")
 
 
 def wave_many():
@@ -223,79 +189,104 @@ def grid_scene(n: int):
         "obstacles": obstacles})
 
 
+def timed_cases(loop: Loop, cases: list, repeats: int) -> dict:
+    """Per case: median over repeats of the per-run median wall / cpu time per step. The
+    repeats are interleaved across the cases (run 1 of every case, then run 2, ...), so a
+    burst of load on the shared machine spreads over all of them instead of one."""
+    runs: dict = {label: [] for label, *_ in cases}
+    for _ in range(repeats):
+        for label, name, prm, _target in cases:
+            wall, cpu, st, it = loop.run(make_controller(name, prm))
+            runs[label].append((med(wall), med(cpu), st, it))
+    out = {}
+    for label, rs in runs.items():
+        walls = [r[0] for r in rs]
+        cpus = [r[1] for r in rs]
+        st, its = rs[-1][2], rs[-1][3]
+        out[label] = {"wall": statistics.median(walls), "wall_lo": min(walls),
+                      "wall_hi": max(walls), "cpu": statistics.median(cpus),
+                      "bad": sum(s not in ("solved", "analytic") for s in st),
+                      "iters": float(np.median(its)), "iters90": float(np.percentile(its, 90))}
+    return out
+
+
 def main() -> None:
-    print("== 5 agents, thesis wave, many obstacles (linear plant, 200 steps, closed loop)")
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="one repeat, no large teams")
+    args = ap.parse_args()
+    repeats = 1 if args.quick else args.repeats
+    print(calibration())
+    print(f"== 5 agents, thesis wave, many obstacles (linear plant, 200 steps, closed loop; "
+          f"{repeats} interleaved runs: median [min - max] of the per-run medians)")
     loop = Loop(wave_many())
-    eps = 1e-5
-    results = {}
     cases = [("MPC h=10", "mpc", {"horizon": 10}, 1e-3),
              ("MPC h=1", "mpc", {"horizon": 1}, 0.2e-3),
              ("CLF-CBF", "clf_cbf", {}, 0.1e-3),
-             ("LQR", "lqr", {}, 0.01e-3)]
-    for label, name, prm, target in cases:
-        times, st = loop.run(make_controller(name, prm))
-        results[label] = med(times)
-        bad = sum(s not in ("solved", "analytic") for s in st)
-        line(label, results[label], target, f"   (non-solved steps: {bad})")
-    for label, name, prm in (("MPC h=10, single phase", "mpc",
-                              {"horizon": 10, "coarse_eps": 0.0}),
-                             ("MPC h=1, single phase", "mpc", {"horizon": 1, "coarse_eps": 0.0}),
-                             ("CLF-CBF, single phase", "clf_cbf", {"coarse_eps": 0.0})):
-        times, _ = loop.run(make_controller(name, prm))
-        results[label] = med(times)
-        line(label, results[label])
+             ("LQR", "lqr", {}, 0.01e-3),
+             ("MPC h=10, single phase (cvxpy's settings)", "mpc",
+              {"horizon": 10, "coarse_eps": 0.0}, None),
+             ("MPC h=1, single phase (cvxpy's settings)", "mpc",
+              {"horizon": 1, "coarse_eps": 0.0}, None),
+             ("CLF-CBF, single phase (cvxpy's settings)", "clf_cbf", {"coarse_eps": 0.0},
+              None)]
+    results = timed_cases(loop, cases, repeats)
+    for label, name, _prm, target in cases:
+        r = results[label]
+        out = (f"{label:44s} wall {fmt_ms(r['wall'])} ms [{fmt_ms(r['wall_lo'])} -"
+               f"{fmt_ms(r['wall_hi'])}]  cpu {fmt_ms(r['cpu'])} ms")
+        if target is not None:
+            out += f"  target {target * 1e3:6.3f} ms (x{r['wall'] / target:5.2f})"
+        if name != "lqr":
+            out += f"  iters med {r['iters']:.0f} p90 {r['iters90']:.0f}"
+        print(out + f"  non-solved {r['bad']}")
 
     if cp is None:
         print("cvxpy not installed (pip install -e '.[bench]'): cvxpy comparison skipped")
     else:
-        print(f"== the same QPs in cvxpy {cp.__version__} (OSQP backend, eps {eps:g}, "
-              "warm start, polish off)")
-        for label, h in (("MPC h=10", 10), ("MPC h=1", 1)):
+        print(f"== the same QPs in cvxpy {cp.__version__} (OSQP backend, eps {EPS:g}, warm "
+              f"start, polish off), at the states of our closed loop")
+        for label, name, prm in (("MPC h=10", "mpc", {"horizon": 10}),
+                                 ("MPC h=1", "mpc", {"horizon": 1}),
+                                 ("CLF-CBF", "clf_cbf", {})):
             twin: dict = {}
-            tc, tb, du = [], [], []
+            times: list[float] = []
 
-            def hook(ctrl, obs, cmd, twin=twin, tc=tc, tb=tb, du=du):
-                if "m" not in twin:
-                    twin["m"] = CvxMpc(ctrl.hard, ctrl.model)
-                ts, tbuild, u = twin["m"].solve(ctrl, obs, eps)
-                tc.append(ts)
-                tb.append(tbuild)
-                if cmd.info.status == "solved" and u is not None:
-                    du.append(float(np.max(np.abs(u - cmd.u))))
-            loop.run(make_controller("mpc", {"horizon": h}), hook=hook)
-            c = med(tc)
-            line(f"cvxpy {label} (solve)", c, extra=f"   + {med(tb) * 1e3:.3f} ms to fill "
-                 f"parameters; ratio cvxpy/ours {c / results[label]:6.1f} (single phase "
-                 f"{c / results[label + ', single phase']:5.1f}); max |du| "
-                 f"{max(du) if du else float('nan'):.1e}")
-        twin = {}
-        tc, du = [], []
-
-        def hook_clf(ctrl, obs, cmd):
-            if "c" not in twin:
-                twin["c"] = CvxClfCbf(ctrl.layout)
-            vals = ctrl.layout.values(np.asarray(obs.positions), np.asarray(obs.velocities),
+            def hook(ctrl, obs, cmd, twin=twin, times=times, name=name):
+                if name == "mpc":
+                    lay = ctrl.hard
+                    qp = lay.matrices(lay.q)
+                else:
+                    lay = ctrl.layout
+                    vals = lay.values(np.asarray(obs.positions), np.asarray(obs.velocities),
                                       obs.reference, obs.reference.velocities)
-            ts, u = twin["c"].solve(vals, eps)
-            tc.append(ts)
-            if cmd.info.status == "solved" and u is not None:
-                du.append(float(np.max(np.abs(u.reshape(cmd.u.shape) - cmd.u))))
-        loop.run(make_controller("clf_cbf", {}), hook=hook_clf)
-        c = med(tc)
-        line("cvxpy CLF-CBF (parameters + solve)", c,
-             extra=f"   ratio cvxpy/ours {c / results['CLF-CBF']:6.1f} (single phase "
-                   f"{c / results['CLF-CBF, single phase']:5.1f}); max |du| "
-                   f"{max(du) if du else float('nan'):.1e}")
+                    qp = lay.matrices(vals)
+                if "t" not in twin:
+                    twin["t"] = CvxTwin(qp)
+                times.append(twin["t"].solve(qp))
 
+            loop.run(make_controller(name, prm), hook=hook)
+            c = med(times)
+            ours = results[label]["wall"]
+            single = results[f"{label}, single phase (cvxpy's settings)"]["wall"]
+            print(f"cvxpy {label:38s} {fmt_ms(c)} ms per solve; ratio cvxpy / ours "
+                  f"{c / ours:6.1f} (single phase {c / single:5.1f})")
+
+    if args.quick:
+        return
     print("== CLF-CBF with agent-agent barriers, grid formation through 8 obstacles, dt 0.1")
     for n, target in ((20, None), (50, None), (100, 10e-3)):
         loop_n = Loop(grid_scene(n))
         ctrl = make_controller("clf_cbf", {})
-        times, st = loop_n.run(ctrl)
+        wall, cpu, st, it = loop_n.run(ctrl)
         pairs = ctrl.layout.pairs.count if ctrl.layout is not None else 0
         bad = sum(s != "solved" for s in st)
-        line(f"CLF-CBF {n} agents", med(times), target,
-             f"   (pairs in pattern {pairs}, rebuilds {ctrl.rebuilds}, non-solved {bad})")
+        out = (f"CLF-CBF {n:3d} agents{'':27s} wall {fmt_ms(med(wall))} ms  "
+               f"cpu {fmt_ms(med(cpu))} ms")
+        if target is not None:
+            out += f"  target {target * 1e3:6.3f} ms (x{med(wall) / target:5.2f})"
+        print(out + f"  (pairs in pattern {pairs}, rebuilds {ctrl.rebuilds}, "
+              f"non-solved {bad}, iters med {np.median(it):.0f})")
 
 
 if __name__ == "__main__":

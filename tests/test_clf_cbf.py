@@ -93,6 +93,57 @@ def test_osqp_wrapper_statuses():
     np.testing.assert_allclose(again.x, [0.2, 0.8], atol=1e-4)
 
 
+def random_qp(seed=0, n=8, m=20):
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    G = rng.normal(size=(n, n))
+    P = sp.csc_matrix(G @ G.T + np.eye(n))
+    A = sp.csc_matrix(rng.normal(size=(m, n)) * (rng.random((m, n)) < 0.5) + np.eye(m, n))
+    x_feas = rng.normal(size=n)
+    az = A @ x_feas
+    l = az - rng.uniform(0.0, 1.0, m)
+    u = az + rng.uniform(0.0, 1.0, m)
+    u[::3] = np.inf
+    return P, rng.normal(size=n), A, l, u
+
+
+def test_osqp_static_scaling_and_two_phase_give_the_same_answer():
+    from mjformation.controllers.qp_osqp import osqp_settings
+
+    P, q, A, l, u = random_qp()
+    ref = OsqpQp(P, q, A, l, u, osqp_settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000))
+    x_ref = ref.solve().x
+    for kw in ({"static_scaling": True}, {"coarse_eps": 1e-3}, {"coarse_eps": (1e-2, 1e-3)},
+               {"static_scaling": True, "coarse_eps": 1e-3}):
+        qp = OsqpQp(P, q, A, l, u, osqp_settings(eps_abs=1e-7, eps_rel=1e-7), **kw)
+        sol = qp.solve()
+        assert sol.trusted and sol.violation <= 1e-4
+        np.testing.assert_allclose(sol.x, x_ref, atol=1e-4)
+        assert abs(qp.violation(sol.x) - row_violation(qp.A, sol.x, qp.l, qp.u)) < 1e-12
+        # updates keep working (new bounds, values) in every mode
+        qp.update(l=l - 0.1, u=u + 0.1, Ax=A.data * 1.01)
+        assert qp.solve().trusted
+
+
+def test_osqp_backup_answers_a_stalled_qp():
+    from mjformation.controllers.qp_osqp import BACKUP_AVAILABLE, osqp_settings
+
+    if not BACKUP_AVAILABLE:
+        pytest.skip("clarabel not installed")
+    P, q, A, l, u = random_qp(1)
+    qp = OsqpQp(P, q, A, l, u, osqp_settings(max_iter=2), backup=True)
+    sol = qp.solve()
+    assert sol.trusted and sol.backup and sol.status.startswith("clarabel")
+    assert row_violation(qp.A, sol.x, qp.l, qp.u) <= 1e-6
+    lone = OsqpQp(P, q, A, l, u, osqp_settings(max_iter=2))
+    assert not lone.solve().trusted  # the cap alone: untrusted (not silently accepted)
+    # crossed bounds are refused before any solver runs (no backup either)
+    qp.update(l=np.where(np.isfinite(u), u + 1.0, l), u=np.where(np.isfinite(u), u + 0.5, u))
+    bad = qp.solve()
+    assert not bad.trusted and bad.status.startswith("crossed") and not bad.backup
+
+
 # ---------------------------------------------------------------- rows
 def test_clf_row_is_the_taylor_expansion_of_V():
     m, p, v, ref, obstacles = scene_2d()
@@ -173,6 +224,38 @@ def test_cbf_rows_are_conservative_linearisations():
             lin_next = float(nij @ (pn[i] - pn[j]) - c)
             assert np.isclose(az[row] - qp.l[row], lin_next - (1 - gam) * h_now, atol=1e-9)
             assert np.linalg.norm(pn[i] - pn[j]) - c >= lin_next - 1e-12
+
+
+def test_rows_keep_the_nearest_obstacles_when_slots_run_out():
+    """More obstacles than slots: each agent's K slots hold its K nearest obstacles (by barrier
+    value), and every row equals the per-obstacle computation with Obstacle.halfspace."""
+    m, p, v, ref, _ = scene_2d()
+    rng = np.random.default_rng(5)
+    obstacles = [Sphere(f"s{k}", rng.uniform(-3, 3, 2) + [0.5, 0.5], rng.uniform(0.2, 0.5),
+                        margin=0.05) for k in range(5)]
+    obstacles += [Box(f"b{k}", rng.uniform(-3, 3, 2) + [0.5, 0.5], [0.3, 0.2],
+                      [float(rng.uniform(0, 90))], margin=0.1) for k in range(4)]
+    obstacles = [o for o in obstacles if min(o.signed_distance(p) - o.margin) > 0.3]
+    assert len(obstacles) > 4
+    prm = ClfCbfParams(max_obstacles_per_agent=3, sensing_range=50.0)
+    lay = ClfCbfLayout(m, prm, ObstacleTable.build(obstacles, 2, m.radius, prm.backoff),
+                       PairPattern(3))
+    qp = lay.matrices(lay.values(p, v, ref, ref.velocities))
+    A = qp.A.toarray()
+    gam = lay.gamma
+    K = lay.K
+    for i in range(3):
+        infl = np.array([o.margin + m.radius + prm.backoff for o in obstacles])
+        h_all = np.array([o.signed_distance(p[i:i + 1])[0] for o in obstacles]) - infl
+        nearest = np.argsort(h_all)[:K]
+        for k, o_idx in enumerate(nearest):
+            ob = obstacles[o_idx]
+            n, b = ob.halfspace(p[i:i + 1], inflate=infl[o_idx])
+            row = lay.row_obs + i * K + k
+            np.testing.assert_allclose(A[row, 2 * i: 2 * i + 2], lay.G1 * n[0], atol=1e-12)
+            h0 = float(n[0] @ p[i] - b[0])
+            h1 = float(n[0] @ (p[i] + m.dt * v[i]) - b[0])
+            assert np.isclose(qp.l[row], (1 - gam) * h0 - h1, atol=1e-12)
 
 
 def test_high_order_row_predicts_two_steps():
@@ -270,7 +353,8 @@ def test_boxed_in_agent_is_relaxed_then_recorded():
 
 def test_unsolvable_qp_falls_back_to_braking():
     m, walls, p, v, ref = boxed_in()
-    ctrl = ClfCbfController({"max_iter": 1})  # no stage can finish: force the fallback
+    # no stage can finish (and no interior-point backup): force the fallback
+    ctrl = ClfCbfController({"max_iter": 1, "max_iter_alone": 1, "backup_solver": False})
     ctrl.reset(setup_for(m, walls, ref))
     cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
     assert cmd.info.status == "fallback" and cmd.info.fallback

@@ -499,3 +499,84 @@ def test_moving_obstacle_and_mesh_paths():
     np.testing.assert_allclose(a.center, 0.0, atol=1e-6)  # make_rock centres the hull
     p = np.random.default_rng(12).normal(size=(20, 3))
     np.testing.assert_allclose(a.signed_distance(p), b.signed_distance(p))
+
+
+# ----------------------------------------------------------------------------- batched queries
+@pytest.mark.parametrize("dim", [2, 3])
+def test_obstacle_set_matches_every_shape(dim):
+    """The per-kind kernels of ObstacleSet give each object's own signed distance, gradient and
+    tangent half-space, for points against every obstacle and for paired points."""
+    from mjformation.geometry import Obstacle
+    from mjformation.geometry.queries import ObstacleSet
+
+    shapes = SHAPES_3D if dim == 3 else SHAPES_2D
+    obs = [make() for make in shapes.values()]
+    batch = ObstacleSet(obs, dim)
+    assert batch.kinds.count("other") == 2  # capsule and mesh go object by object
+    rng = np.random.default_rng(11)
+    p = rng.normal(size=(300, dim)) * 1.5
+    p[0] = obs[0].center  # a centre, where the ball gradient is the first axis
+    sd, g = batch.distance_gradient(p)
+    for l, o in enumerate(obs):
+        np.testing.assert_allclose(sd[:, l], o.signed_distance(p), atol=1e-12)
+        np.testing.assert_allclose(g[:, l], o.gradient(p), atol=1e-12)
+        n, b = Obstacle.halfspace(o, p, 0.3)  # the base-class definition (nearest point)
+        np.testing.assert_allclose(np.einsum("md,md->m", g[:, l], p) - sd[:, l] + 0.3, b,
+                                   atol=1e-12)
+        np.testing.assert_allclose(o.halfspace(p, 0.3)[1], b, atol=1e-12)  # overrides agree
+    paired = rng.normal(size=(50, len(obs), dim))
+    sd2, g2 = batch.distance_gradient(paired)
+    for l, o in enumerate(obs):
+        np.testing.assert_allclose(sd2[:, l], o.signed_distance(paired[:, l]), atol=1e-12)
+        np.testing.assert_allclose(g2[:, l], o.gradient(paired[:, l]), atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_segment_parameter_minimises_the_distance(dim):
+    from mjformation.geometry.queries import ObstacleSet
+
+    shapes = SHAPES_3D if dim == 3 else SHAPES_2D
+    obs = [make() for make in shapes.values()]
+    batch = ObstacleSet(obs, dim)
+    rng = np.random.default_rng(12)
+    p0 = rng.normal(size=(120, dim)) * 2.5
+    p1 = p0 + rng.normal(size=(120, dim))
+    p1[:5] = p0[:5]  # degenerate segments
+    lam = batch.segment_parameter(p0, p1)
+    assert np.all((lam >= 0.0) & (lam <= 1.0))
+    grid = np.linspace(0.0, 1.0, 1001)
+    for l, o in enumerate(obs):
+        pts = p0[:, None] + grid[None, :, None] * (p1 - p0)[:, None]
+        f = o.signed_distance(pts.reshape(-1, dim)).reshape(len(p0), -1).min(axis=1)
+        at = o.signed_distance(p0 + lam[:, l:l + 1] * (p1 - p0))
+        outside = f > 1e-3  # inside, any point of zero outside distance is fine
+        assert np.all(at[outside] <= f[outside] + 1e-9)
+    # the tangent plane at the nearest point of a clear segment holds on all of it
+    sd, n, s = batch.segment_distance_gradient(p0, p1)
+    for l, o in enumerate(obs):
+        clear = sd[:, l] > 1e-3
+        b = np.einsum("md,md->m", n[:, l], s[:, l]) - sd[:, l]  # plane n.x >= b (+ inflate)
+        for t in (0.0, 0.3, 0.7, 1.0):
+            x = p0 + t * (p1 - p0)
+            gap = np.einsum("md,md->m", n[:, l], x) - b - sd[:, l]
+            assert np.all(gap[clear] >= -1e-7), (o.kind, t, gap[clear].min())
+        surface = o.boundary_samples(500).points
+        if isinstance(o, Box):
+            surface = np.concatenate([surface, o.corners()])
+        if isinstance(o, ConvexMesh):
+            surface = np.concatenate([surface, o.hull_vertices])
+        assert np.all(surface @ n[clear, l].T <= b[clear][None, :] + 1e-9)  # excludes it
+
+
+def test_obstacle_set_refresh_follows_moved_copies():
+    from mjformation.geometry.queries import ObstacleSet
+
+    obs = [Sphere("s", [0.0, 0.0, 0.0], 0.5), Box("b", [2.0, 0.0, 0.0], [0.3, 0.4, 0.5],
+                                                   [10, 20, 30])]
+    batch = ObstacleSet(obs, 3)
+    p = np.random.default_rng(2).normal(size=(20, 3))
+    moved = [o.translated(np.array([0.5, -0.2, 0.1])) for o in obs]
+    batch.refresh(moved)
+    sd, _ = batch.distance_gradient(p)
+    for l, o in enumerate(moved):
+        np.testing.assert_allclose(sd[:, l], o.signed_distance(p), atol=1e-12)

@@ -163,10 +163,10 @@ def test_halfspaces_contain_the_plan_and_exclude_the_obstacle(h):
         n, b, act = lin.obstacle_normal, lin.obstacle_offset, lin.obstacle_active
         X = ctrl.plan[0][1:]  # planned states at steps 1..h
         lhs = np.einsum("jnkd,jnd->jnk", n, X[:, :, :2])
-        assert np.all(lhs[act] >= b[act] - 1e-5)  # the plan meets its half-spaces
+        assert np.all(lhs[act] >= b[act] - 1e-4)  # the plan meets its half-spaces (trust rule)
         q = X[-1, :, :2] + lin.tau[:, None] * X[-1, :, 2:]  # ... and the look-ahead points
         lq = np.einsum("nkd,nd->nk", n[-1], q)
-        assert np.all(lq[act[-1]] >= b[-1][act[-1]] - 1e-5)
+        assert np.all(lq[act[-1]] >= b[-1][act[-1]] - 1e-4)
         terminal += int(act[-1].sum())
         # each half-space is tangent to the inflated obstacle (so it excludes all of it):
         # b - inflate equals the obstacle's support function in direction n
@@ -195,7 +195,7 @@ def test_every_hard_qp_meets_its_rows(form):
         lay = ctrl.hard
         X, U = ctrl.plan
         viol = lay.row_violations(lay.encode(X[1:], U))
-        assert viol.max() < 5e-5 and cmd.info.violation < 5e-5
+        assert viol.max() <= 1e-4 and cmd.info.violation <= 1e-4  # the trust rule
         p, v = exact_next(m, p, v, cmd.u)
 
 
@@ -223,7 +223,8 @@ def test_infeasible_hard_qp_goes_to_the_l1_stage():
         cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
         assert cmd.info.status == "relaxed" and cmd.info.slack > 0
         assert np.all(np.isfinite(cmd.u)) and np.max(np.abs(cmd.u)) <= m.max_input + 1e-9
-    ctrl = MpcController({"horizon": 4, "max_iter": 1})
+    ctrl = MpcController({"horizon": 4, "max_iter": 1, "max_iter_alone": 1,
+                          "backup_solver": False})
     ctrl.reset(static_setup(m, ref, walls))
     cmd = ctrl(Observation(0, 0.0, p, v, ref, tuple(walls)))
     assert cmd.info.status == "fallback" and "braking" in cmd.info.message
@@ -239,9 +240,10 @@ def test_stalled_qp_returns_the_feasible_candidate():
         cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))
         p, v = exact_next(m, p, v, cmd.u)
     X, U = ctrl.plan
-    ctrl.qp_hard.settings["max_iter"] = 1  # no effect on a set-up problem: cap it directly
-    ctrl.qp_hard._solver.update_settings(max_iter=1)
-    ctrl.qp_hard._phase_settings = None
+    qp = ctrl.qp_hard  # cap the set-up problem at one iteration, no backup
+    qp.backup = False
+    for st in qp._phase_settings:
+        st.max_iter = 1
     cmd = ctrl(Observation(15, 15 * m.dt, p, v, ref, tuple(obstacles)))
     assert cmd.info.status == "fallback" and "candidate" in cmd.info.message
     np.testing.assert_allclose(cmd.u, U[1])  # the previous plan, shifted by one step
@@ -300,21 +302,16 @@ def test_braking_lookahead_nests_the_segment(dt, a, vmax, damping):
     # the next state from the model equals p + c1 v, c2 v
     np.testing.assert_allclose(A[0, 1] * v + B[0, 0] * u, c1[:, None] * v, atol=1e-12)
     np.testing.assert_allclose(A[1, 1] * v + B[1, 0] * u, c2[:, None] * v, atol=1e-12)
-    # the whole braking trajectory stays on [0, tau] v and stops
+    # the whole braking trajectory stays on the segment [0, tau] v and stops
     w = v[:50]
-    p = np.zeros_like(w)
-    for _ in range(400):
-        s = np.einsum("md,md->m", p, w) / np.maximum(np.einsum("md,md->m", w, w), 1e-300)
-        assert np.all(s >= -1e-9) and np.all(s <= tau + 1e-9)
-        vv = np.where(np.einsum("md,md->m", p, w)[:, None] >= 0, 1, 1)  # noqa: F841
-        uu, cc1, cc2 = ray_braking(A, B, a, w * 0 + _current(p, w, A, B, a))
-        break
-    # simulate properly: state (p, v) under the braking law
     pos, vel = np.zeros_like(w), w.copy()
     for _ in range(400):
         s = np.einsum("md,md->m", pos, w) / np.maximum(np.einsum("md,md->m", w, w), 1e-300)
         assert np.all(s >= -1e-9) and np.all(s <= tau + 1e-9)
         np.testing.assert_allclose(pos - s[:, None] * w, 0.0, atol=1e-9)  # on the ray
+        sq = s + tau * np.einsum("md,md->m", vel, w) / np.maximum(
+            np.einsum("md,md->m", w, w), 1e-300)  # ... and so is its look-ahead point
+        assert np.all(sq >= -1e-9) and np.all(sq <= tau + 1e-9)
         uu, _, _ = ray_braking(A, B, a, vel)
         pos, vel = pos + A[0, 1] * vel + B[0, 0] * uu, A[1, 1] * vel + B[1, 0] * uu
     assert np.abs(vel).max() < 1e-6
@@ -322,10 +319,6 @@ def test_braking_lookahead_nests_the_segment(dt, a, vmax, damping):
     wv = np.array([[max(vmax, a * B[1, 0] / A[1, 1]), 0.0, 0.0]])
     _, c1w, c2w = ray_braking(A, B, a, wv)
     assert c1w[0] + (tau - 1e-3) * c2w[0] > tau - 1e-3
-
-
-def _current(p, w, A, B, a):
-    return w
 
 
 def test_segment_closest_matches_brute_force():
@@ -390,9 +383,16 @@ def clearances(traj, sc):
 def test_h1_is_recursively_feasible_on_the_thesis_scenes(scene):
     """The issue's cases: h = 1 used to relax (L1 slack) and enter the margin after slot
     shifts and in front of the impassable obstacle field; now every step is a hard solve."""
+    from mjformation.controllers.qp_osqp import BACKUP_AVAILABLE
+
     sc = load_scenario(SCENES / f"{scene}.yaml", ["sim.plant=linear"])
     res = run(sc, controller=make_controller("mpc", {"horizon": 1}), plant="linear")
-    assert set(res.trajectory.status.tolist()) == {"solved"}
+    status = res.trajectory.status
+    if BACKUP_AVAILABLE:
+        assert set(status.tolist()) == {"solved"}
+    else:  # without Clarabel a stalled solve answers with the (feasible) candidate
+        assert set(status.tolist()) <= {"solved", "fallback"}
+        assert (status == "fallback").mean() < 0.1
     obst, pair = clearances(res.trajectory, sc)
     assert obst >= -1e-6 and pair >= -1e-6
 

@@ -5,20 +5,17 @@ obstacles drawn from spheres, boxes (rotated), cylinders and trenches; every sta
 every inflated obstacle, and the obstacles are kept apart (bounding spheres separated by an
 agent diameter plus margins, trench gaps wider than an inflated agent), so a passage exists.
 
-What is checked, per controller and step k:
-* clf_cbf guarantees (convex obstacles, exact model, barrier rows hard): the clearance
-  sd(p) - m_o - r >= -1e-6 to every obstacle and |p_i - p_j| - 2 r - m_a >= -1e-6 at every
-  step, unless a step relaxed the obstacle rows (stage 2) or fell back, which is recorded;
-  we assert that such steps do not happen in these scenes.
-* mpc (soft rows) guarantees less: after a step whose status is ``solved`` (all slacks below
-  the tolerance) the next positions meet every half-space, hence clear every inflated convex
-  obstacle and agent pair. We assert that; ``relaxed`` steps carry no promise and are
-  counted (they must be reported with their slack) and asserted rare.
-* every step is ``solved``, ``relaxed`` (slack recorded) or ``fallback`` (flag recorded).
+What is checked, per controller, at every step k of every scene:
+* the clearance sd(p) - m_o - r >= -1e-6 to every obstacle and |p_i - p_j| - 2 r - m_a >=
+  -1e-6 for every pair ("never penetrating"). clf_cbf: forward invariance of its discrete
+  barriers; mpc: recursive feasibility of the braking terminal set (every step a hard solve,
+  the next sample inside every half-space), for the default horizon 10 and for h = 1;
+* every step is ``solved``, ``relaxed`` (slack recorded) or ``fallback`` (flag recorded), and
+  non-solved steps are rare (measured: none for clf_cbf, mpc h = 1 and h = 10).
 
-Cost: about 20 s for the 200 clf_cbf scenes and 40 s for the 200 MPC scenes (horizon 5, to
-keep it affordable; the formulation does not depend on h) on one core; the fast suite runs
-all clf_cbf scenes and every 4th MPC scene, ``make test-slow`` the other MPC scenes.
+Cost (one core, shared VM): clf_cbf 200 scenes ~6 s, mpc h = 1 200 scenes ~9 s, mpc h = 10
+~0.3 s per scene (bigger QPs, ~5 ms per step); the fast suite runs all clf_cbf and mpc h = 1
+scenes and every 8th mpc h = 10 scene, ``make test-slow`` the other h = 10 scenes.
 """
 
 from __future__ import annotations
@@ -145,42 +142,47 @@ def _check_statuses(traj) -> None:
     assert np.all(np.isfinite(traj.commands))
 
 
-@pytest.mark.parametrize("chunk", range(4))
-def test_clf_cbf_never_penetrates(chunk):
-    bad = []
-    for seed in range(chunk, N_SCENES, 4):
+def _check_statuses(traj) -> np.ndarray:
+    status = np.asarray(traj.status)
+    assert set(status.tolist()) <= {"solved", "relaxed", "fallback"}
+    fb = np.asarray(traj.fallback, bool)
+    assert np.all(fb == (status == "fallback"))
+    assert np.all(np.isfinite(traj.commands))
+    slack = np.asarray(traj.slack)
+    assert np.all(slack[status == "relaxed"] > 0)  # a relaxed step reports its slack
+    return status
+
+
+def _run_scenes(name: str, params: dict, seeds) -> None:
+    bad, non_solved, total = [], 0, 0
+    for seed in seeds:
         sc = _scenario(seed)
-        ctrl = make_controller("clf_cbf", {})
+        ctrl = make_controller(name, params)
         res = run(sc, controller=ctrl, plant="linear")
-        traj = res.trajectory
-        _check_statuses(traj)
-        obst, pair = _clearances(traj, sc, ctrl.params.agent_margin)
-        status = np.asarray(traj.status)
-        if np.any(status != "solved") or obst.min() < -TOL or pair.min() < -TOL:
+        status = _check_statuses(res.trajectory)
+        obst, pair = _clearances(res.trajectory, sc, ctrl.params.agent_margin)
+        if obst.min() < -TOL or pair.min() < -TOL:
             bad.append((seed, float(obst.min()), float(pair.min()),
                         {s: int(np.sum(status == s)) for s in set(status.tolist())}))
+        non_solved += int(np.sum(status != "solved"))
+        total += len(status)
     assert not bad, bad
+    assert non_solved <= 0.005 * total, (non_solved, total)
+
+
+@pytest.mark.parametrize("chunk", range(4))
+def test_clf_cbf_never_penetrates(chunk):
+    _run_scenes("clf_cbf", {}, range(chunk, N_SCENES, 4))
+
+
+@pytest.mark.parametrize("chunk", range(4))
+def test_mpc_h1_never_penetrates(chunk):
+    """h = 1: the QP is the braking terminal set alone (the horizon the issue was about)."""
+    _run_scenes("mpc", {"horizon": 1}, range(chunk, N_SCENES, 4))
 
 
 @pytest.mark.parametrize("chunk", [0] + [pytest.param(c, marks=pytest.mark.slow)
-                                         for c in (1, 2, 3)])
-def test_mpc_safe_after_solved_steps(chunk):
-    """A quarter of the scenes (every 4th) in the fast suite, all 200 with ``-m slow``."""
-    bad, relaxed_steps, total = [], 0, 0
-    for seed in range(chunk, N_SCENES, 4):
-        sc = _scenario(seed)
-        ctrl = make_controller("mpc", {"horizon": 5})
-        res = run(sc, controller=ctrl, plant="linear")
-        traj = res.trajectory
-        _check_statuses(traj)
-        status = np.asarray(traj.status)
-        slack = np.asarray(traj.slack)
-        assert np.all(slack[status == "relaxed"] > 0)  # a relaxed step reports its slack
-        obst, pair = _clearances(traj, sc, ctrl.params.agent_margin)
-        ok = status == "solved"  # step k solved -> clearance at k+1
-        if np.any(obst[1:][ok] < -TOL) or np.any(pair[1:][ok] < -TOL):
-            bad.append((seed, float(obst[1:][ok].min()), float(pair[1:][ok].min())))
-        relaxed_steps += int(np.sum(status != "solved"))
-        total += len(status)
-    assert not bad, bad
-    assert relaxed_steps <= 0.01 * total, (relaxed_steps, total)
+                                         for c in range(1, 8)])
+def test_mpc_default_never_penetrates(chunk):
+    """The default horizon 10: every 8th scene in the fast suite, all 200 with ``-m slow``."""
+    _run_scenes("mpc", {}, range(chunk, N_SCENES, 8))

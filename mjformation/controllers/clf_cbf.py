@@ -38,8 +38,8 @@ j dt v_o). R1 is the safety condition: R1 at every step gives h(p_k) >= (1-gamma
 at the samples, on the exact model, for convex obstacles. R2 looks one step further, so the
 agent starts braking while R1 can still be met with bounded input (G2 ~ 3 G1: R2 has three
 times R1's authority); without it R1 becomes infeasible when an agent arrives fast.
-Obstacles: every agent keeps its ``max_obstacles_per_agent`` nearest obstacles within range
-(broad phase by bounding radius) in fixed row slots; pairs within range get rows (a fixed
+Obstacles: every agent keeps its ``max_obstacles_per_agent`` nearest obstacles (by barrier
+value) within range in fixed row slots; pairs within range get rows (a fixed
 :class:`PairPattern`). Rows of empty slots or distant pairs have infinite bounds, so the
 pattern never changes and OSQP is set up once. The range is ``sensing_range``, but at least
 dt w_max / gamma (w_max = sqrt(d) v_max plus the obstacle's speed, twice sqrt(d) v_max for a
@@ -62,8 +62,16 @@ A later stage whose input meets every stage-0 row anyway (stage 0 stopped at its
 cap, the slacks stayed at the solver residual) is reported ``solved``.
 SolveInfo: slack = largest safety slack (0 when hard; the CLF slack is in ``message``),
 violation = worst violation of the stage-0 (hard) rows by the returned [u, s] computed from
-the matrices (COO sums), not taken from the solver. OSQP runs two-phase (``coarse_eps`` =
-1e-3 then polish, else continue to ``eps`` = 1e-5, see :mod:`qp_osqp`).
+the matrices (the wrapper's trust check for stage 0, COO sums otherwise), not taken from the
+solver. OSQP runs two-phase (``coarse_eps`` = 1e-3 then polish, else continue to ``eps`` =
+1e-5), capped at ``max_iter`` with the interior-point backup for stalls (see :mod:`qp_osqp`).
+
+Speed: the stage-0 values take a fixed number (~45) of numpy calls whatever N is: the
+per-axis CLF algebra on the stacked (2, N d) error with one (6, 2) matrix product, every
+obstacle of a kind queried at once (:class:`~mjformation.geometry.queries.ObstacleSet`), the
+K nearest kept by barrier value (no gathering when there are at most K = 8 obstacles), pair
+differences by a signed incidence matrix for up to 24 agents, all written through views of
+preallocated buffers.
 """
 
 from __future__ import annotations
@@ -96,7 +104,12 @@ from mjformation.controllers.qp_barriers import (
     gather_slots,
     select_slots,
 )
-from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings
+from mjformation.controllers.qp_osqp import (
+    BACKUP_AVAILABLE,
+    OsqpQp,
+    csc_with_map,
+    osqp_settings,
+)
 
 INF = np.inf
 OBJECTIVES = ("nominal", "min_norm")
@@ -118,7 +131,10 @@ class ClfCbfParams:
     every barrier (absorbs the QP tolerance); all_pairs_max_agents: up to this many agents
     every pair owns rows (pattern fixed for the run), above it the pattern holds the pairs
     within 2 sensing_range and is rebuilt when a pair it lacks comes within range;
-    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap; coarse_eps: tolerance of the
+    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap per phase with the interior-point
+    backup (``backup_solver`` and Clarabel installed), max_iter_alone: without it;
+    adaptive_rho_tolerance: OSQP's (2: see docs/controllers-qp.md); static_scaling: equilibrate
+    once instead of at every matrix update (:class:`qp_osqp.OsqpQp`); coarse_eps: tolerance of the
     first, polished ADMM pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`.
     """
 
@@ -139,9 +155,12 @@ class ClfCbfParams:
     backoff: float = 1e-3
     all_pairs_max_agents: int = 20
     eps: float = 1e-5
-    max_iter: int = 4000
+    max_iter: int = 1000
+    max_iter_alone: int = 4000
     coarse_eps: float = 1e-3
     adaptive_rho_tolerance: float = 2.0
+    backup_solver: bool = True
+    static_scaling: bool = False
 
 
 def check_positive(params: Any, *names: str, allow_zero: bool = False) -> None:
@@ -532,8 +551,10 @@ class ClfCbfController(Controller):
     def _build(self, pairs: PairPattern) -> None:
         self.layout = ClfCbfLayout(self.model, self.params, self.table, pairs)
         self.qps = [None, None, None]
+        prm = self.params
+        cap = prm.max_iter if (prm.backup_solver and BACKUP_AVAILABLE) else prm.max_iter_alone
         self.settings = osqp_settings(eps_abs=self.params.eps, eps_rel=self.params.eps,
-                                      max_iter=self.params.max_iter,
+                                      max_iter=cap,
                                       adaptive_rho_tolerance=self.params.adaptive_rho_tolerance)
 
     def _qp(self, stage: int, vals: StepValues) -> OsqpQp:
@@ -547,7 +568,9 @@ class ClfCbfController(Controller):
             A = lay.stage_A[stage].copy()
             A.data = Ax.copy()
             ce = self.params.coarse_eps
-            qp = OsqpQp(P, q, A, l, u, self.settings, coarse_eps=ce if ce > 0 else None)
+            qp = OsqpQp(P, q, A, l, u, self.settings, coarse_eps=ce if ce > 0 else None,
+                        backup=self.params.backup_solver,
+                        static_scaling=self.params.static_scaling)
             self.qps[stage] = qp
         else:
             qp.update(q=q, l=l, u=u, Ax=Ax)
@@ -609,8 +632,8 @@ class ClfCbfController(Controller):
         x = sol.x
         u = x[: lay.nu]
         slack = float(np.max(x[lay.n0:], initial=0.0)) if stage > 0 else 0.0
-        if stage == 0 and sol.violation <= 1e-6 and np.abs(u).max() <= umax:
-            # the wrapper already checked every row with this very [u, s] (polished answer)
+        if stage == 0 and np.abs(u).max() <= umax:
+            # the wrapper's trust rule already checked every row with this very [u, s]
             violation = float(sol.violation)
         else:
             u = np.minimum(np.maximum(u, -umax), umax)

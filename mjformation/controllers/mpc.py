@@ -11,7 +11,8 @@ U_0..U_{h-1} (N d each) (and, in the L1 QP, one slack sigma_ij >= 0 per agent i,
               n_{ijs}' p_{ij} + sigma_ij >= b_{ijs}                  (obstacle slot s, j < h)
               n_{is}' p_{ih} >= b_{is},  n_{is}' (p_{ih} + tau_i v_{ih}) >= b_{is}   (terminal)
               n_{jm}' (p_{Ij} - p_{Jj}) + sigma_Ij + sigma_Jj >= c   (pair m, j < h)
-              n_m' (P_I - P_J) >= c,  P_I in {p_Ih, p_Ih + tau_I v_Ih}, P_J likewise (terminal)
+              n_m' P_I - mu_m >= c/2,  mu_m - n_m' P_J >= c/2            (pair m, terminal)
+                 for P_I in {p_Ih, p_Ih + tau_I v_Ih}, P_J likewise
               sigma >= 0
 
 with c = 2 r + m_a + backoff. The QP is solved in error coordinates E_j = X_j - R_j,
@@ -31,9 +32,10 @@ look-ahead tau of :func:`qp_barriers.braking_lookahead` (double integrator:
 tau = max(V, a dt) / a - dt / 2 for |v_h|_inf <= V = max_c vbar_h), one braking step maps the
 segment S = [p, p + tau v] into itself, so if both ends of S lie in a convex safe set the
 whole braking trajectory stays in it forever. The terminal rows put both ends of S_i in the
-half-space that separates S_i from each slotted inflated obstacle, and for a pair put the
-four vertices of S_I - S_J (a parallelogram containing every p_I(t) - p_J(t) of the two
-braking trajectories) on the safe side of one plane.
+half-space that separates S_i from each slotted inflated obstacle, and for a pair put S_I and
+S_J on either side of one plane n' x = mu_m at distance c (so every p_I(t) - p_J(t) of the two
+braking trajectories, which lies in S_I - S_J, is separated); the offset mu_m keeps these four
+rows linearly independent (the four vertex rows of S_I - S_J are not).
 
 Candidate and linearisation. The planes are linearised at the *candidate*: the previous plan
 shifted by one step with one braking step appended (X_2..X_h, brake(X_h)), or, without a
@@ -67,9 +69,18 @@ row of the hard QP (``fallback``, safe for the same reason); then a ``relaxed`` 
 (SolveInfo.slack = its largest slack [units], no guarantee); then proportional braking
 (``fallback``). Nothing is claimed between samples.
 
-OSQP (see :mod:`qp_osqp`): warm-started from the candidate (error coordinates), settings in
-:class:`MpcParams`. SolveInfo.violation: the worst violation of the hard rows (dynamics,
-input and velocity bounds) by the returned solution, recomputed from the matrices.
+Two QP forms: ``sparse`` (the states are variables, the dynamics equality rows) and
+``condensed`` (the states eliminated, :class:`CondensedMpcProblem`); ``auto`` picks condensed
+for h <= 3 (about half the ADMM iterations there) and sparse above. After a trusted solve the
+plan is checked against every obstacle and pair, also those without an active row, and
+re-linearised and solved once more if it enters one.
+
+OSQP (see :mod:`qp_osqp`): two-phase, capped at ``max_iter`` (150) iterations per phase with
+the interior-point backup for stalls, warm-started from the candidate (error coordinates) and
+the shifted multipliers; settings in :class:`MpcParams`. SolveInfo.violation: the worst
+violation of the QP's rows by the returned solution, recomputed from the matrices (the trust
+rule's check). The derivation of tau, the recursive-feasibility argument and the measurements
+are in docs/controllers-qp.md.
 """
 
 from __future__ import annotations
@@ -95,22 +106,25 @@ from mjformation.controllers.base import (
     RefSample,
     SolveInfo,
 )
-from mjformation.controllers.clf_cbf import QpMatrices, braking_input, check_positive
+from mjformation.controllers.clf_cbf import QpMatrices, check_positive
 from mjformation.controllers.lqr import dlqr
 from mjformation.controllers.qp_barriers import (
     Braking,
     ObstacleTable,
     PairPattern,
-    braking_lookahead,
     gather_slots,
     nearest_slots,
-    ray_braking,
     segment_closest,
     select_slots,
     slot_halfspaces,
     unit_pairs,
 )
-from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings
+from mjformation.controllers.qp_osqp import (
+    BACKUP_AVAILABLE,
+    OsqpQp,
+    csc_with_map,
+    osqp_settings,
+)
 
 INF = np.inf
 TERMINAL_COSTS = ("stage", "lqr")
@@ -132,12 +146,19 @@ class MpcParams:
     slack_weight: rho, the L1 weight of the per-(agent, step) slack; slack_tolerance [units]:
     slacks above it make the step ``relaxed``; relinearize: extra linearise-and-solve passes
     per step; backoff [units]: added to every inflation; all_pairs_max_agents: see clf_cbf;
-    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap; rho, adaptive_rho: OSQP's
+    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap per phase when the interior-point
+    backup is available (``backup_solver`` and Clarabel installed), max_iter_alone: the cap
+    without it (a stall then goes to the fallback ladder, so OSQP gets longer); rho,
+    adaptive_rho: OSQP's
     initial ADMM step and its adaptation; coarse_eps: tolerance of a first, polished ADMM
     pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`; scaling: OSQP's Ruiz
     equilibration passes (0: off; it is redone at every matrix update, 25 us per step, and
     the error-coordinate QP with unit normals is well scaled already); check_termination:
-    OSQP's termination-check interval [iterations].
+    OSQP's termination-check interval [iterations]; adaptive_rho_tolerance: OSQP's (2);
+    dual_warm_start: start OSQP's multipliers from the previous ones shifted like the plan;
+    formulation: ``sparse``, ``condensed`` or ``auto`` (condensed for h <= 3);
+    backup_solver: solve a stalled QP once with Clarabel (if installed); static_scaling:
+    equilibrate once instead of at every matrix update (see :class:`qp_osqp.OsqpQp`).
     """
 
     horizon: int = 10
@@ -159,7 +180,8 @@ class MpcParams:
     backoff: float = 1e-3
     all_pairs_max_agents: int = 20
     eps: float = 1e-5
-    max_iter: int = 400
+    max_iter: int = 150
+    max_iter_alone: int = 4000
     rho: float = 0.1
     adaptive_rho: bool = True
     coarse_eps: float = 1e-3
@@ -169,6 +191,7 @@ class MpcParams:
     dual_warm_start: bool = True
     formulation: str = "auto"
     backup_solver: bool = True
+    static_scaling: bool = False
 
 
 
@@ -1333,6 +1356,8 @@ class MpcController(Controller):
             raise ParamError("relinearize", "must be >= 0")
         if p.max_iter < 1:
             raise ParamError("max_iter", "must be >= 1")
+        if p.max_iter_alone < 1:
+            raise ParamError("max_iter_alone", "must be >= 1")
         if p.scaling < 0:
             raise ParamError("scaling", "must be >= 0")
         if p.check_termination < 1:
@@ -1371,7 +1396,8 @@ class MpcController(Controller):
         self.table = ObstacleTable.build(setup.obstacles if p.obstacles else (),
                                          model.dim, model.radius, p.backoff)
         self._obstacles_ref: Any = setup.obstacles
-        self.settings = osqp_settings(eps_abs=p.eps, eps_rel=p.eps, max_iter=p.max_iter,
+        cap = p.max_iter if (p.backup_solver and BACKUP_AVAILABLE) else p.max_iter_alone
+        self.settings = osqp_settings(eps_abs=p.eps, eps_rel=p.eps, max_iter=cap,
                                       rho=p.rho, adaptive_rho=p.adaptive_rho,
                                       adaptive_rho_tolerance=p.adaptive_rho_tolerance,
                                       scaling=p.scaling, check_termination=p.check_termination)
@@ -1566,7 +1592,8 @@ class MpcController(Controller):
             A.data = lay.Ax()
             ce = self.params.coarse_eps
             qp = OsqpQp(lay.P, q, A, lay.l, lay.u, self.settings,
-                        coarse_eps=ce if ce > 0 else None, backup=self.params.backup_solver)
+                        coarse_eps=ce if ce > 0 else None, backup=self.params.backup_solver,
+                        static_scaling=self.params.static_scaling)
         else:
             qp.update(q=q, l=lay.l, u=lay.u, Ax=lay.Ax())
         return qp, qp.solve(x0, y0)
@@ -1610,7 +1637,7 @@ class MpcController(Controller):
             it += 1
             if not sol.trusted:
                 break
-            X, _, _ = hard.split(sol.x, x_now)
+            X, _U, _S = hard.split(sol.x, x_now)
             if it >= passes:
                 if checked or self._plan_clear(X[1:], lin, tau):
                     break
@@ -1622,7 +1649,8 @@ class MpcController(Controller):
         self._duals = None
         if sol.trusted:
             self._duals = (sol.y, lin)
-            return self._command(k, hard, sol.x, x_now, iters, solve_time, statuses)
+            return self._command(k, hard, sol.x, x_now, iters, solve_time, statuses,
+                                 sol.violation, split=(X, _U, _S))
         if lin is not lin_c:  # relinearised: the candidate is certified by its own rows
             self._fill(hard, k, obs, p, v, vb, lin_c)
         zc = hard.encode(Xc, Uc, lin_c)
@@ -1642,22 +1670,25 @@ class MpcController(Controller):
                 slack = float(np.max(soft_sol.x[self.soft.nx + self.soft.nu:], initial=0.0))
                 if slack <= self.params.slack_tolerance:
                     return self._command(k, self.soft, soft_sol.x, x_now, iters, solve_time,
-                                         statuses)
+                                         statuses, soft_sol.violation)
         # the candidate meets every row (recursive feasibility) unless disturbed: use it
         if candidate_ok:
             return self._candidate_fallback(k, Xc, Uc, x_now, iters, solve_time, statuses)
         if soft_sol is not None and soft_sol.trusted:
-            return self._command(k, self.soft, soft_sol.x, x_now, iters, solve_time, statuses)
+            return self._command(k, self.soft, soft_sol.x, x_now, iters, solve_time, statuses,
+                                 soft_sol.violation)
         return self._fallback(k, p, v, iters, solve_time, statuses)
 
     def _command(self, k: int, lay: MpcProblem, z: np.ndarray, x_now: np.ndarray, iters: int,
-                 solve_time: float, statuses: list[str]) -> Command:
-        X, U, slacks = lay.split(z, x_now)
+                 solve_time: float, statuses: list[str], violation: float,
+                 split: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Command:
+        """The first input of a trusted plan z; violation: the wrapper's recomputed worst
+        violation of the QP's rows by z (the trust rule needs it); split: z already split."""
+        X, U, slacks = lay.split(z, x_now) if split is None else split
         self.layout = lay
         self.plan = (X, U)
         self.plan_step = k
         slack = float(np.max(slacks, initial=0.0))
-        violation = lay.hard_violation(z)
         umax = self.model.max_input
         u = np.clip(U[0], -umax, umax)
         relaxed = slack > self.params.slack_tolerance

@@ -1,4 +1,4 @@
-"""Geometry for the QP controllers' safety rows: broad phase, tangent half-spaces, pair planes.
+"""Geometry for the QP controllers' safety rows: half-spaces, slots, pair planes, braking.
 
 Obstacles are used only through the :class:`~mjformation.geometry.base.Obstacle` interface,
 so every shape works. For an agent of radius r at p and an obstacle with margin m_o, the
@@ -17,6 +17,16 @@ h(p); an obstacle is a candidate for a point when lower_bound <= range, and each
 its K nearest candidates (by lower bound; slot k = obstacle k when there are at most K) in
 fixed *slots*, so rows have a fixed pattern
 (slot k of agent i always acts on agent i's variables) whichever obstacle fills the slot.
+
+Batched path (the controllers'): :meth:`ObstacleTable.halfspaces` and
+:meth:`ObstacleTable.segment_halfspaces` query every obstacle of a kind at once (the table's
+:class:`~mjformation.geometry.queries.ObstacleSet`), :func:`select_slots` / :func:`gather_slots`
+keep each point's K nearest by barrier value; :func:`nearest_slots` and
+:func:`slot_halfspaces` (broad phase by bounding radius, one ``halfspace`` call per obstacle)
+remain for the plain :class:`~mjformation.controllers.mpc.MpcLayout`. :func:`segment_closest`
+gives the closest points of two segments (the MPC's terminal pair planes); :func:`ray_braking`,
+:func:`braking_lookahead` and :class:`Braking` are the MPC's braking terminal set
+(docs/controllers-qp.md).
 
 Agent pairs: the separating plane between p_i and p_j at linearisation points (p_bar_i,
 p_bar_j) has the unit normal n_ij = (p_bar_i - p_bar_j) / |p_bar_i - p_bar_j|; since

@@ -12,10 +12,13 @@ does not poison the next one). OSQP silently keeps its old data when it rejects 
 (crossed bounds, wrong sizes): that is checked here and the next solve is then reported
 untrusted instead of solving stale data.
 
-Trust rule (``QpSolution.trusted``): status ``solved`` is trusted after a finite check;
-``solved inaccurate`` is trusted only if the independent violation max(l - A z, A z - u, 0)
-recomputed here from the matrices is <= ``accept_violation``; every other status (infeasible,
-max iterations, time limit, non-convex, unsolved) is not trusted. ``infeasible`` flags a
+Trust rule (``QpSolution.trusted``): status ``solved`` or ``solved inaccurate``, a finite
+answer, and the independent violation max(l - A z, A z - u, 0) recomputed here from the
+matrices <= ``accept_violation`` (1e-4, a tenth of the controllers' safety back-off); every
+other status (infeasible, max iterations, time limit, non-convex, unsolved) is not trusted.
+The check is made for ``solved`` too because OSQP 1.1.3 was seen to report ``solved`` for a
+warm-started solve that stopped at ``max_iter`` with a primal residual of 0.09 (MPC h = 1,
+wave_many, iteration cap 150); it costs one ``bincount``. ``infeasible`` flags a
 primal-infeasibility certificate, which drives the controllers' relaxation ladders.
 
 Two-phase solve (``coarse_eps``, used by the default controllers): QPs whose active rows have
@@ -135,7 +138,13 @@ class OsqpQp:
         not a primal-infeasibility certificate (the iteration cap, ADMM stalling on a
         degenerate vertex), solve the same QP once with the interior-point solver Clarabel
         (if installed) and trust it by its status ``Solved`` and the recomputed violation
-        (<= accept_violation); its solution also becomes OSQP's next warm start.
+        (<= accept_violation); its solution also becomes OSQP's next warm start;
+        static_scaling: equilibrate once, here, from the set-up values (modified Ruiz on the
+        KKT matrix, 15 passes, plus a cost scale) and run OSQP with ``scaling = 0``: OSQP
+        otherwise repeats its equilibration at every matrix update, which is half of an
+        update's cost (MPC h = 10: 225 vs 98 us); each step then costs four elementwise
+        products. Termination is judged on the scaled problem; the trust rule's violation
+        check is in the original units.
     """
 
     def __init__(self, P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, l: np.ndarray,
@@ -143,7 +152,7 @@ class OsqpQp:
                  accept_violation: float = 1e-4,
                  coarse_eps: float | tuple[float, ...] | None = None,
                  polish_violation: float = 1e-6, rho_reset_factor: float = 5.0,
-                 backup: bool = False):
+                 backup: bool = False, static_scaling: bool = False):
         self.P = sp.triu(sp.csc_matrix(P), format="csc")
         self.P.sort_indices()
         self.A = sp.csc_matrix(A, copy=True)
@@ -166,22 +175,42 @@ class OsqpQp:
         self._l = np.zeros(m + k)
         self._u = np.zeros(m + k)
         self._Ax = np.ones(nnz + k)
-        self.q, self.l, self.u = self._q[:n], self._l[:m], self._u[:m]
-        self.q[:] = q
-        np.maximum(np.asarray(l, float), -OSQP_INF, out=self.l)
-        np.minimum(np.asarray(u, float), OSQP_INF, out=self.u)
-        self._Ax[:nnz] = self.A.data
-        self.A.data = self._Ax[:nnz]  # one buffer: what OSQP holds is what A z uses
         # entry -> (row, column) of the CSC pattern, for A z by one bincount
         self._rows = self.A.indices.astype(np.intp)
         self._cols = np.repeat(np.arange(n, dtype=np.intp), np.diff(self.A.indptr))
+        self._scaled = bool(static_scaling)
+        if self._scaled:
+            self._D, self._E, self._c = _ruiz(self.P, self.A)
+            self._wA = self._E[self._rows] * self._D[self._cols]  # per stored entry of A
+            self._cD = self._c * self._D
+            self.q, self.l, self.u = np.zeros(n), np.zeros(m), np.zeros(m)
+            self.q[:] = q
+            np.maximum(np.asarray(l, float), -OSQP_INF, out=self.l)
+            np.minimum(np.asarray(u, float), OSQP_INF, out=self.u)
+            self._push_vectors(True, True, True)
+            np.multiply(self.A.data, self._wA, out=self._Ax[:nnz])
+            P_osqp = sp.csc_matrix(sp.diags(self._cD / self._c) @ self.P @ sp.diags(self._D))
+            P_osqp = sp.triu(P_osqp * self._c, format="csc")
+            P_osqp.sort_indices()
+            A_osqp = self.A.copy()
+            A_osqp.data = self._Ax[:nnz].copy()
+        else:
+            self.q, self.l, self.u = self._q[:n], self._l[:m], self._u[:m]
+            self.q[:] = q
+            np.maximum(np.asarray(l, float), -OSQP_INF, out=self.l)
+            np.minimum(np.asarray(u, float), OSQP_INF, out=self.u)
+            self._Ax[:nnz] = self.A.data
+            self.A.data = self._Ax[:nnz]  # one buffer: what OSQP holds is what A z uses
+            P_osqp, A_osqp = self.P, self.A
         if self._pad:
             self._q[-1] = 1.0  # min zeta s.t. zeta = 0: multiplier -1, always active
-            P_int = _append_unit(self.P)
-            A_int = _append_unit(self.A)
+            P_int = _append_unit(P_osqp)
+            A_int = _append_unit(A_osqp)
         else:
-            P_int, A_int = self.P, self.A
+            P_int, A_int = P_osqp, A_osqp
         setup_settings = dict(self.settings)
+        if self._scaled:
+            setup_settings["scaling"] = 0
         if self.coarse_eps is not None:
             e0 = self.coarse_eps[0]
             setup_settings.update(eps_abs=e0, eps_rel=e0, polishing=True)
@@ -238,6 +267,10 @@ class OsqpQp:
         if (l is not None or u is not None) and (self.l > self.u).any():
             self._rejected = "crossed bounds (l > u)"
             return
+        if self._scaled:
+            self._push_vectors(q is not None, l is not None, u is not None)
+            if Ax is not None:
+                np.multiply(self.A.data, self._wA, out=self._Ax[: self.A.nnz])
         vec = q is not None or l is not None or u is not None
         if self._ext is not None:
             code = 0
@@ -261,6 +294,18 @@ class OsqpQp:
                 kw["Ax"] = self._Ax
             self._solver.update(**kw)
 
+    def _push_vectors(self, q: bool, l: bool, u: bool) -> None:
+        """Scaled copies of q, l, u into OSQP's buffers (infinite bounds stay infinite)."""
+        n, m = self.n, self.m
+        if q:
+            np.multiply(self.q, self._cD, out=self._q[:n])
+        if l:
+            np.multiply(self.l, self._E, out=self._l[:m])
+            self._l[:m][self.l <= -OSQP_INF] = -OSQP_INF
+        if u:
+            np.multiply(self.u, self._E, out=self._u[:m])
+            self._u[:m][self.u >= OSQP_INF] = OSQP_INF
+
     def violation(self, z: np.ndarray) -> float:
         """max_i max(l_i - (A z)_i, (A z)_i - u_i, 0) for this problem's current values."""
         if self.m == 0:
@@ -269,6 +314,9 @@ class OsqpQp:
         return float(max(0.0, (self.l - az).max(), (az - self.u).max()))
 
     def _warm(self, x: np.ndarray | None, y: np.ndarray | None = None) -> None:
+        if self._scaled:
+            x = None if x is None else x / self._D
+            y = None if y is None else y * (self._c / self._E)
         if self._pad:
             if x is not None:
                 x = np.concatenate([x, [0.0]])
@@ -373,13 +421,12 @@ class OsqpQp:
                 ) -> QpSolution:
         code = int(info.status_val)
         finite = bool(np.all(np.isfinite(x)))
-        violation = float("nan")
-        if not finite:
-            violation = float("inf")
-        elif code == _INACCURATE:  # only then is the check part of the trust rule
+        violation = float("inf")
+        if finite and code in (_SOLVED, _INACCURATE):
+            # checked for "solved" too: OSQP 1.1.3 can leave a warm-started solve that hit
+            # max_iter labelled "solved" with a primal residual of 0.09 (seen on MPC QPs)
             violation = self.violation(x)
-        trusted = finite and (code == _SOLVED
-                              or (code == _INACCURATE and violation <= self.accept_violation))
+        trusted = code in (_SOLVED, _INACCURATE) and violation <= self.accept_violation
         sol = self._result(info, x, y, iters, t0, trusted, violation)
         if not trusted and self.backup and code not in _PRIMAL_INFEASIBLE:
             return self._backup_solve(sol, t0)
@@ -406,6 +453,8 @@ class OsqpQp:
         else:
             res = self._solver.solve(raise_error=False)
             info, x, y = res.info, res.x, res.y
+        if self._scaled:
+            return info, x[: self.n] * self._D, y[: self.m] * (self._E / self._c)
         return info, x[: self.n].copy(), y[: self.m].copy()
 
     def _result(self, info: Any, x: np.ndarray, y: np.ndarray, iters: int, t0: float,
@@ -419,6 +468,31 @@ class OsqpQp:
                           iterations=iters, solve_time=elapsed, trusted=trusted,
                           violation=violation, infeasible=code in _PRIMAL_INFEASIBLE,
                           polished=polished)
+
+
+def _ruiz(P: sp.csc_matrix, A: sp.csc_matrix, passes: int = 15
+          ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(D (n,), E (m,), c): modified Ruiz equilibration of [[P, A'], [A, 0]] (the columns'
+    and rows' inf-norms driven to 1, factors clipped to [1e-4, 1e4]) and the cost scale
+    c = 1 / max(mean column inf-norm of D P D, 1e-4), OSQP's own recipe, computed once."""
+    n, m = A.shape[1], A.shape[0]
+    Pf = sp.csc_matrix(P + sp.triu(P, 1).T)
+    Af = sp.csc_matrix(A)
+    D, E = np.ones(n), np.ones(m)
+    for _ in range(passes):
+        Ps = sp.diags(D) @ Pf @ sp.diags(D)
+        As = sp.diags(E) @ Af @ sp.diags(D)
+        col = np.maximum(abs(Ps).max(axis=0).toarray().ravel() if n else np.zeros(0),
+                         abs(As).max(axis=0).toarray().ravel() if m else np.zeros(n))
+        row = abs(As).max(axis=1).toarray().ravel() if m else np.zeros(0)
+        col = np.where(col > 1e-12, col, 1.0)
+        row = np.where(row > 1e-12, row, 1.0)
+        D = np.clip(D / np.sqrt(col), 1e-4, 1e4)
+        E = np.clip(E / np.sqrt(row), 1e-4, 1e4)
+    Ps = sp.diags(D) @ Pf @ sp.diags(D)
+    mean_col = float(abs(Ps).max(axis=0).toarray().mean()) if n else 1.0
+    c = 1.0 / max(mean_col, 1e-4)
+    return D, E, min(c, 1e4)
 
 
 def _append_unit(M: sp.csc_matrix) -> sp.csc_matrix:
