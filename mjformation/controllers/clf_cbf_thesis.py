@@ -73,6 +73,13 @@ class ClfCbfThesisParams:
     time_base: str = "thesis"
 
 
+# The thesis' rows are quadratic in the state (e'Ae, p'Ac p - (r+1)^2: magnitudes ~1e2-1e3 at a
+# slot shift), so OSQP's relative tolerance 1e-6 leaves absolute residuals near 1e-3 on a
+# correct answer; the default 1e-4 acceptance (sized for the default controllers' metre-scale
+# rows) would reject those and brake. 1e-2 on rows of that size is still a 1e-5 relative check.
+THESIS_ACCEPT_VIOLATION = 1e-2
+
+
 class ThesisClfLayout:
     """Variables [u (N d), w | sigma (N n_o) in stage 1]; rows CLF | box | obstacle (N n_o) |
     sigma >= 0 (stage 1)."""
@@ -197,7 +204,8 @@ class ClfCbfThesisController(Controller):
         if self.qp0 is None:
             A = lay.A0.copy()
             A.data = Ax.copy()
-            self.qp0 = OsqpQp(lay.P0, q, A, l, u, self.settings)
+            self.qp0 = OsqpQp(lay.P0, q, A, l, u, self.settings,
+                              accept_violation=THESIS_ACCEPT_VIOLATION)
         else:
             self.qp0.update(q=q, l=l, u=u, Ax=Ax)
         sol = self.qp0.solve()
@@ -209,7 +217,8 @@ class ClfCbfThesisController(Controller):
             if self.qp1 is None:
                 A = lay.A1.copy()
                 A.data = Ax1.copy()
-                self.qp1 = OsqpQp(lay.P1, q1, A, l1, u1, self.settings)
+                self.qp1 = OsqpQp(lay.P1, q1, A, l1, u1, self.settings,
+                                  accept_violation=THESIS_ACCEPT_VIOLATION)
             else:
                 self.qp1.update(q=q1, l=l1, u=u1, Ax=Ax1)
             sol = self.qp1.solve()
