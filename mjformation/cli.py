@@ -189,6 +189,11 @@ def _register_extras() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    gl = os.environ["MUJOCO_GL"].lower()
+    if gl not in ("egl", "osmesa", "glfw", "glx", "disable", "cgl", "wgl"):
+        print(f"mjformation: error: environment: MUJOCO_GL = {os.environ['MUJOCO_GL']!r}: "
+              "must be egl (default), osmesa or glfw", file=sys.stderr)
+        return EXIT_BAD_INPUT
     _register_extras()
     parser = build_parser()
     args = parser.parse_args(argv)

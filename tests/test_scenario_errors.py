@@ -132,3 +132,12 @@ def test_bad_reference_parameters(ref, key, value):
         load_scenario_dict(make_raw(reference=ref), source="bad.yaml")
     msg = str(info.value)
     assert f"bad.yaml: {key} = " in msg and value in msg, msg
+
+
+def test_bad_list_index_and_gl_variable(capsys, monkeypatch):
+    assert main(["check", str(SCENES / "wave_one.yaml"), "--set", "obstacles.9.radius=1"]) == 2
+    err = capsys.readouterr().err
+    assert "obstacles.9.radius = '1'" in err and "no such list index" in err
+    monkeypatch.setenv("MUJOCO_GL", "nonsense")
+    assert main(["check", str(SCENES / "wave_one.yaml")]) == 2
+    assert "MUJOCO_GL = 'nonsense'" in capsys.readouterr().err

@@ -74,7 +74,8 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str], file: str) ->
             last = i == len(parts) - 1
             if isinstance(node, list):
                 if not part.isdigit() or int(part) >= len(node):
-                    raise ScenarioError("no such list index", "<cli>", key, part)
+                    raise ScenarioError(f"no such list index (the list has {len(node)} "
+                                        "entries)", file, key, item.split("=", 1)[1])
                 if last:
                     node[int(part)] = value
                 else:

@@ -185,5 +185,9 @@ class MujocoPlant(Plant):
         new = np.nonzero(counts > self._warnings)[0]
         if len(new):
             names = [mujoco.mjtWarning(int(i)).name for i in new]
-            raise PhysicsError(f"MuJoCo warning {', '.join(names)}", step=k)
+            # lastinfo of a dof-level warning (e.g. BADQACC) is the dof index: map it to an agent
+            info = int(self.data.warning[int(new[0])].lastinfo)
+            hit = np.nonzero((self.qvel_adr == info).any(axis=1))[0]
+            raise PhysicsError(f"MuJoCo warning {', '.join(names)}", step=k,
+                               agent=int(hit[0]) if len(hit) else None)
         self._warnings = counts
