@@ -10,8 +10,8 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 from mjformation.errors import MjformationError, PhysicsError, RenderError, ScenarioError
 

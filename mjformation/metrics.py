@@ -14,7 +14,8 @@ a MuJoCo contact of that kind.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 

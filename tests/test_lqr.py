@@ -5,9 +5,8 @@ import pytest
 
 from mjformation.controllers.base import ControlSetup, Observation, RefSample
 from mjformation.controllers.lqr import LqrController, dlqr
-from mjformation.dynamics import double_integrator_axis
+from mjformation.dynamics import agent_model, double_integrator_axis
 from mjformation.scenario.load import load_scenario_dict
-from mjformation.dynamics import agent_model
 
 from .conftest import make_raw
 

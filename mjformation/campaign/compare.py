@@ -13,8 +13,9 @@ preset, the 3-D scenario.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from mjformation.campaign.grid import resolve_scenario
 from mjformation.campaign.spec import RunSpec

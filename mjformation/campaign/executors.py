@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import os
 from abc import ABC, abstractmethod
+from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 from mjformation.campaign.worker import execute_spec
 from mjformation.errors import MjformationError
@@ -88,7 +89,7 @@ class LocalExecutor(Executor):
                         broken = True
                         yield spec, None
                 if broken:  # every future of a broken pool fails: report them lost
-                    for fut, spec in list(futures.items()):
+                    for spec in list(futures.values()):
                         yield spec, None
                     futures.clear()
                     self.pool.shutdown(wait=False, cancel_futures=True)

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class RunSpec:
                              sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
-    def with_seed(self, campaign_seed: int) -> "RunSpec":
+    def with_seed(self, campaign_seed: int) -> RunSpec:
         """This spec with its seed fixed (derived from the campaign seed if unset)."""
         if self.seed is not None or any(o.startswith("sim.seed=") for o in self.overrides):
             return self  # an explicit seed (field or override) wins
@@ -68,7 +69,7 @@ class RunSpec:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "RunSpec":
+    def from_dict(cls, d: Mapping[str, Any]) -> RunSpec:
         d = dict(d)
         d["overrides"] = tuple(d.get("overrides", ()))
         d["tags"] = dict(d.get("tags", {}))

@@ -5,8 +5,9 @@ H-infinity index."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from mjformation.campaign.tables import flatten, lookup, write_tables
 

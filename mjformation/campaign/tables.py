@@ -8,8 +8,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 METRIC_COLUMNS = (
     ("time_s", lambda m: m["wall_time_s"]),

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -78,7 +79,7 @@ class AgentModel:
         eye = np.eye(self.n_agents)
         return np.kron(eye, a), np.kron(eye, b)
 
-    def with_axis_model(self, A_axis: np.ndarray, B_axis: np.ndarray) -> "AgentModel":
+    def with_axis_model(self, A_axis: np.ndarray, B_axis: np.ndarray) -> AgentModel:
         return dataclasses.replace(self, A_axis=np.asarray(A_axis, float),
                                    B_axis=np.asarray(B_axis, float))
 
@@ -116,7 +117,7 @@ class Observation:
     positions: np.ndarray
     velocities: np.ndarray
     reference: RefSample
-    obstacles: Sequence["Obstacle"] = ()
+    obstacles: Sequence[Obstacle] = ()
     mode: str = ""
     active: np.ndarray | None = None
     neighbours: np.ndarray | None = None
@@ -133,11 +134,11 @@ class ControlSetup:
     """
 
     model: AgentModel
-    obstacles: Sequence["Obstacle"]
+    obstacles: Sequence[Obstacle]
     preview: Callable[[int], RefSample]
     n_steps: int
     seed: int
-    scenario: "Scenario | None" = None
+    scenario: Scenario | None = None
     time_unit: float = 1.0
 
 

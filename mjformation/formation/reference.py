@@ -15,8 +15,9 @@ shifting-wave slot shift. Velocities in a :class:`RefSample` are true time deriv
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 

@@ -29,7 +29,8 @@ def initial_state(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     ini = ag.initial
     n, dim = ag.count, ag.dim
     centre = np.asarray(ini.center, float) if ini.center else np.zeros(dim)
-    vel = np.asarray(ini.velocities, float).reshape(n, dim) if ini.velocities else np.zeros((n, dim))
+    vel = (np.asarray(ini.velocities, float).reshape(n, dim) if ini.velocities
+           else np.zeros((n, dim)))
     if ini.kind == "explicit":
         pos = np.asarray(ini.positions, float).reshape(n, dim)
     elif ini.kind == "origin":

@@ -10,8 +10,9 @@ Validation lives in :mod:`mjformation.scenario.load`; these classes only hold ch
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 Vector = tuple[float, ...]
 
@@ -224,5 +225,5 @@ class Scenario:
         """Parameters for ``controller`` (default: the scenario's own controller)."""
         return dict(self.controller_params.get(controller or self.controller, {}))
 
-    def replace(self, **changes: Any) -> "Scenario":
+    def replace(self, **changes: Any) -> Scenario:
         return dataclasses.replace(self, **changes)
