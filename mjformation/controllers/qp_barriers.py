@@ -21,9 +21,9 @@ fixed *slots*, so rows have a fixed pattern
 Batched path (the controllers'): :meth:`ObstacleTable.halfspaces` and
 :meth:`ObstacleTable.segment_halfspaces` query every obstacle of a kind at once (the table's
 :class:`~mjformation.geometry.queries.ObstacleSet`), :func:`select_slots` / :func:`gather_slots`
-keep each point's K nearest by barrier value; :func:`nearest_slots` and
-:func:`slot_halfspaces` (broad phase by bounding radius, one ``halfspace`` call per obstacle)
-remain for the plain :class:`~mjformation.controllers.mpc.MpcLayout`. :func:`segment_closest`
+keep each point's K nearest by barrier value; :func:`nearest_slots` (broad phase by bounding
+radius, one ``halfspace`` call per obstacle) is the simple reference the batched path is tested
+against. :func:`segment_closest`
 gives the closest points of two segments (the MPC's terminal pair planes); :func:`ray_braking`,
 :func:`braking_lookahead` and :class:`Braking` are the MPC's braking terminal set
 (docs/controllers-qp.md).
@@ -244,35 +244,6 @@ def nearest_slots(points: np.ndarray, table: ObstacleTable, k_slots: int, range_
         return out
     idx = np.argsort(lb, axis=1)[:, :k_slots]
     return np.where(np.take_along_axis(lb, idx, axis=1) <= range_, idx, -1)
-
-
-def slot_halfspaces(points: np.ndarray, slots: np.ndarray, table: ObstacleTable,
-                    shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Tangent half-spaces (n (M, K, d), b (M, K)) at points (M, d) for the filled slots.
-
-    shift: optional (M, K, d) displacement of each slot's obstacle (moving obstacles at a
-    later time): the half-space of the moved obstacle is (n, b + n' shift), computed at
-    p - shift. Empty slots get n = 0, b = 0 (their rows are switched off by the caller).
-    One ``halfspace`` call per obstacle in use, over all the points it serves.
-    """
-    m, k = slots.shape
-    d = points.shape[1]
-    n = np.zeros((m, k, d))
-    b = np.zeros((m, k))
-    used = np.zeros(table.count + 1, bool)
-    used[slots.ravel()] = True  # index -1 marks the extra last entry
-    for o in np.flatnonzero(used[:-1]):
-        rows, cols = np.nonzero(slots == o)
-        p = points[rows]
-        if shift is not None:
-            s = shift[rows, cols]
-            nn, bb = table.obstacles[o].halfspace(p - s, inflate=table.inflate[o])
-            bb = bb + np.einsum("md,md->m", nn, s)
-        else:
-            nn, bb = table.obstacles[o].halfspace(p, inflate=table.inflate[o])
-        n[rows, cols] = nn
-        b[rows, cols] = bb
-    return n, b
 
 
 def unit_pairs(diff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
