@@ -44,27 +44,21 @@ def path_lengths(traj: Trajectory) -> np.ndarray:
     return np.linalg.norm(np.diff(traj.positions, axis=0), axis=2).sum(axis=0)
 
 
-def obstacle_clearance_series(traj: Trajectory, obstacles: Sequence, radius: float,
-                              velocities: Sequence[np.ndarray] | None = None) -> np.ndarray:
-    """(T+1,) min over agents and obstacles of the surface-to-surface distance.
-
-    ``velocities`` (one (d,) per obstacle) moves obstacles with time; +inf without obstacles.
-    """
+def obstacle_clearance_series(traj: Trajectory, obstacles: Sequence, radius: float
+                              ) -> np.ndarray:
+    """(T+1,) min over agents and obstacles of the surface-to-surface distance (+inf without
+    obstacles). A moving obstacle (``ob.velocity`` (d,)) is at ``ob.at_time(t)``; its distance
+    to p equals the static one's to p - v t, so every step is one vectorised query."""
     T1, N, d = traj.positions.shape
     if not obstacles:
         return np.full(T1, np.inf)
-    pts = traj.positions.reshape(-1, d)
     out = np.full(T1 * N, np.inf)
-    for l, ob in enumerate(obstacles):
-        vel = None if velocities is None else velocities[l]
+    for ob in obstacles:
+        vel = getattr(ob, "velocity", None)
+        pts = traj.positions
         if vel is not None and np.any(vel):
-            sd = np.empty(T1 * N)
-            for k in range(T1):
-                moved = ob.translated(vel * traj.t[k])
-                sd[k * N:(k + 1) * N] = moved.signed_distance(traj.positions[k])
-        else:
-            sd = ob.signed_distance(pts)
-        out = np.minimum(out, sd)
+            pts = pts - traj.t[:, None, None] * np.asarray(vel)[None, None, :]
+        out = np.minimum(out, ob.signed_distance(pts.reshape(-1, d)))
     return (out - radius).reshape(T1, N).min(axis=1)
 
 
@@ -86,12 +80,12 @@ def _finite(x: float) -> float | None:
 
 def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
                     scenario: str = "", controller: str = "", plant: str = "",
-                    wall_time: float = 0.0, obstacle_velocities=None) -> dict[str, Any]:
+                    wall_time: float = 0.0) -> dict[str, Any]:
     """All metrics of a run (see the module docstring); keys are a stable interface."""
     T = traj.steps
     e = formation_error_series(traj)
     ctime = traj.controller_time
-    clearance = obstacle_clearance_series(traj, obstacles, radius, obstacle_velocities)
+    clearance = obstacle_clearance_series(traj, obstacles, radius)
     agent_gap = agent_distance_series(traj, radius)
     status, counts = np.unique(traj.status, return_counts=True)
     sim_time = T * traj.dt

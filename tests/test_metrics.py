@@ -69,3 +69,13 @@ def test_trajectory_roundtrip(tmp_path):
     np.testing.assert_array_equal(back.positions, traj.positions)
     np.testing.assert_array_equal(back.status, traj.status)
     assert back.dt == traj.dt
+
+
+def test_moving_obstacle_clearance_follows_the_obstacle():
+    traj = two_step_trajectory()
+    # a disc of radius 1 starting at (0, 3) moving at (0, -2) units/s: at t = 1 its centre is
+    # at (0, 1), exactly where agent 0 is -> signed distance -1, minus radius 0.25 (a static
+    # disc there would give +0.75, see test_hand_computed_metrics)
+    ob = Sphere(name="s", center=np.array([0.0, 3.0]), radius=1.0, velocity=np.array([0, -2.0]))
+    m = compute_metrics(traj, [ob], radius=0.25)
+    assert m["min_obstacle_clearance"] == pytest.approx(-1.25)

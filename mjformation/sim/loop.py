@@ -107,8 +107,7 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
     dt, n_steps = sim.control_period, sim.steps
     obstacle_cfgs = scenario.obstacles
     obstacles = obstacles_from_configs(obstacle_cfgs, scenario.agents.dim)
-    obstacle_velocities = _obstacle_velocities(obstacle_cfgs, obstacles, scenario.agents.dim)
-    moving = any(np.any(v) for v in obstacle_velocities)
+    moving = any(np.any(ob.velocity) for ob in obstacles)
     p0, v0 = initial_state(scenario)
     reference = make_reference(scenario, p0)
     model = agent_model(scenario.agents, dt)
@@ -155,8 +154,7 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
             pos, vel = plant_obj.state()
             ref = reference.at_step(k, dt)
             mode, active, neighbours = "", None, None
-            obs_now = [ob.translated(v * t) for ob, v in zip(obstacles, obstacle_velocities)] \
-                if moving else obstacles
+            obs_now = [ob.at_time(t) for ob in obstacles] if moving else obstacles
             if supervisor is not None:
                 out = supervisor.update(k, t, pos, vel, obs_now, ref)
                 ref, mode, active, neighbours = out.reference, out.mode, out.active, \
@@ -194,8 +192,7 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
     wall = time.perf_counter() - wall0
     traj = log.trajectory(termination, message)
     metrics = compute_metrics(traj, obstacles, scenario.agents.radius, scenario=scenario.name,
-                              controller=name, plant=sim.plant, wall_time=wall,
-                              obstacle_velocities=obstacle_velocities if moving else None)
+                              controller=name, plant=sim.plant, wall_time=wall)
     extra = getattr(ctrl, "run_metrics", None)
     if callable(extra):
         metrics.update(extra(traj))
@@ -213,16 +210,3 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
     if error is not None and not isinstance(error, MjformationError):
         raise error
     return result
-
-
-def _obstacle_velocities(cfgs, obstacles, dim: int) -> list[np.ndarray]:
-    """(d,) velocity per geometry obstacle (a trench's two walls share its velocity)."""
-    by_name = {c.name: c for c in cfgs}
-    out = []
-    for ob in obstacles:
-        base = ob.name.rsplit("_", 1)[0] if ob.name not in by_name else ob.name
-        cfg = by_name.get(ob.name) or by_name.get(base)
-        vel = np.asarray(cfg.velocity, float) if cfg is not None and cfg.velocity else \
-            np.zeros(dim)
-        out.append(vel)
-    return out
