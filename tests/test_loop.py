@@ -24,7 +24,7 @@ def test_builtin_scenario_runs_with_lqr(name, plant):
     m = res.metrics
     assert m["termination"] == "completed" and m["steps"] == 40
     assert np.all(np.isfinite(res.trajectory.positions))
-    assert m["formation_error"]["final"] >= 0
+    assert res.trajectory.positions.shape == (41, sc.agents.count, sc.agents.dim)
 
 
 def test_same_seed_bit_identical_runs():
@@ -112,5 +112,3 @@ def test_lqr_tracks_the_slots(name, bound, plant):
     lag: LQR has no preview of the reference acceleration changes)."""
     m = run(load_scenario(SCENES / f"{name}.yaml"), controller="lqr", plant=plant).metrics
     assert m["formation_error"]["final"] < bound
-    assert m["formation_error"]["final"] < 0.05 * max(m["formation_error"]["max"], 1e-9) \
-        or m["formation_error"]["final"] < bound
