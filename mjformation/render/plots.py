@@ -25,6 +25,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
+from mjformation.metrics import distance_series, energy_series, formation_error_series
 from mjformation.render.palette import agent_colors
 
 OBSTACLE_FACE = (0.42, 0.45, 0.52)
@@ -34,25 +35,21 @@ _SAMPLES_3D = 1500
 _GRID = 160  # grid side for contouring non-convex 2-D obstacles
 
 
-def formation_error(traj: Any) -> np.ndarray:
-    """(T+1,) e_t = || P (x_t - r_t) ||_2 over all agents [units]."""
-    diff = np.asarray(traj.positions) - np.asarray(traj.ref_positions)
-    return np.sqrt(np.einsum("tnd,tnd->t", diff, diff))
+# The series are the metrics' own (one definition of each thesis quantity).
+formation_error = formation_error_series
 
 
 def cumulative_energy(traj: Any) -> np.ndarray:
     """(T+1,) E_t = sum_{s<t} || u_s ||_2 (E_0 = 0)."""
-    u = np.asarray(traj.commands)
-    return np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("tnd,tnd->t", u, u)))])
+    return np.concatenate([[0.0], np.cumsum(energy_series(traj))])
 
 
 def cumulative_distance(traj: Any) -> tuple[np.ndarray, np.ndarray]:
     """((T+1,) stacked D_t, (T+1,) sum over agents of each agent's path length) [units]."""
-    step = np.diff(np.asarray(traj.positions), axis=0)  # (T, N, d)
-    stacked = np.sqrt(np.einsum("tnd,tnd->t", step, step))
-    per_agent = np.linalg.norm(step, axis=2).sum(axis=1)
+    per_agent = np.linalg.norm(np.diff(np.asarray(traj.positions), axis=0), axis=2).sum(axis=1)
     zero = [0.0]
-    return np.concatenate([zero, np.cumsum(stacked)]), np.concatenate([zero, np.cumsum(per_agent)])
+    return (np.concatenate([zero, np.cumsum(distance_series(traj))]),
+            np.concatenate([zero, np.cumsum(per_agent)]))
 
 
 def _hull_xy(points: np.ndarray) -> np.ndarray:
