@@ -127,14 +127,20 @@ def index_series(t: np.ndarray, phi_series: np.ndarray, w_sq: np.ndarray | None,
 
 
 def df1_check(t: np.ndarray, phi_series: np.ndarray, tol: float = 0.01) -> dict[str, Any]:
-    """DF1 on a finite run: converged = Phi(T) <= tol Phi(0); settling_time = first time after
-    which Phi stays <= tol Phi(0) (None if never); final_ratio = Phi(T) / Phi(0)."""
+    """DF1 on a finite run, relative to the run's peak disagreement Phi_peak = max_t Phi(t)
+    (Phi(0) for a start far from the formation; for a start already assembled, the peak the
+    run itself caused, so the ratio never divides by a round-off-sized Phi(0)):
+    converged = Phi(T) <= tol Phi_peak; settling_time = first time after which Phi stays
+    <= tol Phi_peak (None if never); final_ratio = Phi(T) / Phi_peak (0 if Phi never left 0)."""
     t = np.asarray(t, float)
     ph = np.asarray(phi_series, float)
-    if not len(ph) or ph[0] <= 0:
-        return {"converged": bool(len(ph) and ph[-1] <= 0), "final_ratio": 0.0,
-                "settling_time": 0.0 if len(ph) else None, "tol": tol}
-    ratio = ph / ph[0]
+    if not len(ph):
+        return {"converged": False, "final_ratio": None, "settling_time": None, "tol": tol}
+    peak = float(ph.max())
+    if peak <= 0.0:
+        return {"converged": True, "final_ratio": 0.0, "settling_time": float(t[0]),
+                "tol": tol}
+    ratio = ph / peak
     above = np.nonzero(ratio > tol)[0]
     if not len(above):
         settle = float(t[0])

@@ -524,3 +524,14 @@ def test_hinf_scenes_run_without_contacts(scene, plant):
     assert m["min_obstacle_clearance"] is None or m["min_obstacle_clearance"] > 0.0
     assert m["contacts"]["agent_obstacle"] == 0 and m["contacts"]["agent_agent"] == 0
     assert m["hinf"]["disagreement"]["final"] < 1e-2
+
+
+def test_df1_for_an_assembled_start_is_relative_to_the_peak():
+    t = np.arange(6.0)
+    # starts assembled (round-off Phi), is disturbed, settles back: converged
+    d = df1_check(t, np.array([1e-30, 0.5, 1.0, 0.1, 0.004, 0.001]), tol=0.01)
+    assert d["converged"] and d["final_ratio"] == pytest.approx(0.001)
+    assert d["settling_time"] == 4.0
+    # disturbed and not settled: not converged, ratio finite
+    d = df1_check(t, np.array([1e-30, 0.5, 1.0, 0.8, 0.6, 0.5]), tol=0.01)
+    assert not d["converged"] and d["final_ratio"] == pytest.approx(0.5)
