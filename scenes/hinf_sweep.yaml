@@ -6,11 +6,13 @@
 # ~0.6 (t ~ 10 s). J = 0: with the paper's J1/J2 the consensus term leaves a steady offset
 # (Phi ~ 2e-5, see docs/hinf.md) whose integral grows with the run length whatever the
 # obstacles do, so int_0^inf Phi dt, and with it (13), would be infinite. 14 s: the second
-# obstacle is > 8 units behind at the end.
+# obstacle is > 8 units behind at the end. cutoff: smooth: the obstacle force tapers to zero at
+# delta (attribute (iii) of the paper's section IV) instead of eq. (24)'s jump; with the jump
+# (--set hinf.cutoff=hard) the index falls with delta at rho = 1 (docs/hinf.md).
 #   mjformation sweep scenes/hinf_sweep.yaml --grid hinf.rho=0.1,0.3,0.5,1 \
 #       --grid hinf.delta=1,2,3,4 --plant linear
 name: hinf_sweep
-description: "H-inf Fig. 5 sweep: example 1 geometry, formation assembled from the start, J = 0"
+description: "H-inf Fig. 5 sweep: example 1 geometry, formation assembled from the start, J = 0, smooth cut-off"
 sim: {timestep: 0.001, control_period: 0.002, duration: 14.0, seed: 0, plant: linear}
 agents:
   count: 4
@@ -34,5 +36,6 @@ hinf:
   coupling: none
   rho: 0.5
   delta: 3.0
+  cutoff: smooth
   index_disturbance: exogenous
 render: {camera: top, width: 640, height: 480, fps: 30, speed: 1.0, quality: fast, trail: 420}

@@ -32,6 +32,7 @@ hinf:
   coupling: none
   rho: 0.5
   delta: 3.0
+  cutoff: smooth          # tapered to 0 at delta (attribute iii); hard: eq. (24)'s jump
   boundary_points: 1000
   index_disturbance: exogenous
 render: {camera: follow, width: 640, height: 480, fps: 30, speed: 2.0, quality: fast, trail: 90}

@@ -1,16 +1,14 @@
 """The paper's Fig. 5 study through the campaign API: the H-infinity index (13) over the obstacle
-charge rho and the sensing range delta on ``scenes/hinf_sweep.yaml`` (example 1's geometry, the
-diamond assembled from the start, J = 0), linear plant, a 2 x 2 corner of the 4 x 4 grid of
-docs/hinf.md.
+charge rho and the sensing range delta, linear plant, on corners of the 4 x 4 grids of
+docs/hinf.md ("The Fig. 5 sweep"):
 
-What the sweep shows (docs/hinf.md, "The Fig. 5 sweep"):
-* with the exogenous reading of w in (13) (the obstacles' unit-charge field, rho and delta being
-  the reaction) the index grows with rho at every delta, and so does int Phi dt: a more intense
-  reaction disturbs the formation more;
-* int Phi dt *falls* with delta at every rho (a longer sensing range starts the avoidance
-  earlier and gentler), so the paper's "index grows with delta" is not reproduced;
-* with the applied reading (w as the controller applied it) the index falls with rho: it is the
-  closed loop's output / input energy ratio, which does not scale with rho.
+* ``scenes/hinf_sweep_corridor.yaml`` (bulky obstacles, eq. 26; the diamond assembled, J = 0,
+  the smooth cut-off): the index *and* its numerator int Phi dt grow with rho and with delta,
+  the denominator being almost the same at every grid point: the paper's trend;
+* ``scenes/hinf_sweep.yaml`` (example 1's point obstacles, the smooth cut-off): the index grows
+  with rho and delta; with eq. (24)'s hard cut-off it falls with delta at rho = 1;
+* with the applied reading of w (w as the controller applied it) the index falls with rho: the
+  closed loop's output / input energy ratio does not scale with rho.
 """
 
 from __future__ import annotations
@@ -22,13 +20,14 @@ import pytest
 from mjformation.campaign.grid import grid_specs
 from mjformation.campaign.runner import run_campaign
 
-SCENE = Path(__file__).resolve().parents[1] / "scenes" / "hinf_sweep.yaml"
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
 RHOS = (0.1, 1.0)
 DELTAS = (1.0, 4.0)
 
 
-def _sweep(root: Path, rhos, deltas, extra=()) -> dict[tuple[float, float], dict]:
-    specs = grid_specs(str(SCENE), {"hinf.rho": list(rhos), "hinf.delta": list(deltas)},
+def _sweep(root: Path, rhos, deltas, extra=(), scene="hinf_sweep.yaml"
+           ) -> dict[tuple[float, float], dict]:
+    specs = grid_specs(str(SCENES / scene), {"hinf.rho": list(rhos), "hinf.delta": list(deltas)},
                        plants=["linear"], base_overrides=list(extra))
     result = run_campaign(specs, root, executor="serial", progress=False)
     assert not result.failures and len(result.records) == len(specs)
@@ -39,30 +38,56 @@ def _sweep(root: Path, rhos, deltas, extra=()) -> dict[tuple[float, float], dict
     return out
 
 
+def _phi(m: dict) -> float:
+    return m["hinf"]["index_terms"]["phi_integral"]
+
+
 @pytest.fixture(scope="module")
 def corner(tmp_path_factory) -> dict[tuple[float, float], dict]:
     return _sweep(tmp_path_factory.mktemp("hinf_sweep"), RHOS, DELTAS)
 
 
-def test_index_grows_with_rho_at_every_delta(corner):
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory) -> dict[tuple[float, float], dict]:
+    """rho 0.1 and 1 at delta 1, and rho 1 at delta 4 (an L of the corridor grid)."""
+    root = tmp_path_factory.mktemp("hinf_corridor")
+    out = _sweep(root, RHOS, (1.0,), scene="hinf_sweep_corridor.yaml")
+    out.update(_sweep(root, (1.0,), (4.0,), scene="hinf_sweep_corridor.yaml"))
+    return out
+
+
+def test_corridor_index_and_disturbance_grow_with_rho_and_delta(corridor):
+    weak, strong, far = corridor[(0.1, 1.0)], corridor[(1.0, 1.0)], corridor[(1.0, 4.0)]
+    assert weak["hinf"]["index_reading"] == "exogenous"
+    for lo, hi in ((weak, strong), (strong, far)):
+        assert hi["hinf_index"] > 2.0 * lo["hinf_index"]
+        assert _phi(hi) > 2.0 * _phi(lo)  # the numerator itself: the reaction disturbs more
+    # the denominator barely moves (the symmetric corridor keeps the path): the trend is Phi's
+    dens = [m["hinf"]["index_terms"]["denominator"] for m in (weak, strong, far)]
+    assert max(dens) < 1.1 * min(dens)
+    for m in corridor.values():
+        assert m["termination"] == "completed"
+        assert m["contacts"]["agent_obstacle"] == 0
+
+
+def test_index_grows_with_rho_and_delta(corner):
     for delta in DELTAS:
         low, high = corner[(RHOS[0], delta)], corner[(RHOS[1], delta)]
-        assert low["hinf"]["index_reading"] == "exogenous"
         assert low["hinf_index"] == low["hinf"]["index"]  # the sweep's default metric
         assert high["hinf_index"] > 5.0 * low["hinf_index"], delta
-        phi_low = low["hinf"]["index_terms"]["phi_integral"]
-        phi_high = high["hinf"]["index_terms"]["phi_integral"]
-        assert phi_high > 2.0 * phi_low  # the numerator itself: the reaction disturbs more
-
-
-def test_formation_disturbance_falls_with_delta(corner):
-    """The documented non-reproduction: int Phi dt decreases as the sensing range grows."""
+        assert _phi(high) > 2.0 * _phi(low)
     for rho in RHOS:
         near, far = corner[(rho, DELTAS[0])], corner[(rho, DELTAS[1])]
-        assert far["hinf"]["index_terms"]["phi_integral"] < \
-            near["hinf"]["index_terms"]["phi_integral"], rho
+        assert far["hinf_index"] > 1.2 * near["hinf_index"], rho
         # earlier avoidance: the formation stays farther from the obstacles
         assert far["min_obstacle_clearance"] > near["min_obstacle_clearance"]
+
+
+def test_hard_cutoff_index_falls_with_delta_at_strong_charge(tmp_path):
+    """Eq. (24)'s jump at delta (the documented difference): at rho = 1 the index falls."""
+    hard = _sweep(tmp_path, (1.0,), DELTAS, extra=["hinf.cutoff=hard"])
+    assert hard[(1.0, 4.0)]["hinf_index"] < hard[(1.0, 1.0)]["hinf_index"]
+    assert _phi(hard[(1.0, 4.0)]) < _phi(hard[(1.0, 1.0)])
 
 
 def test_applied_reading_does_not_grow_with_rho(corner):
@@ -81,11 +106,16 @@ def test_sweep_runs_are_clean(corner):
 
 
 @pytest.mark.slow
-def test_full_4x4_sweep_rho_trend(tmp_path):
-    grid = _sweep(tmp_path, (0.1, 0.3, 0.5, 1.0), (1.0, 2.0, 3.0, 4.0))
-    for delta in (1.0, 2.0, 3.0, 4.0):
-        idx = [grid[(rho, delta)]["hinf_index"] for rho in (0.1, 0.3, 0.5, 1.0)]
-        assert idx == sorted(idx), (delta, idx)
-    for rho in (0.1, 0.3, 0.5, 1.0):
-        phi = [grid[(rho, d)]["hinf"]["index_terms"]["phi_integral"] for d in (1, 2, 3, 4.0)]
-        assert phi == sorted(phi, reverse=True), (rho, phi)
+def test_full_4x4_sweeps_grow_with_rho_and_delta(tmp_path):
+    grid = (0.1, 0.3, 0.5, 1.0), (1.0, 2.0, 3.0, 4.0)
+    for scene, also_phi in (("hinf_sweep.yaml", False), ("hinf_sweep_corridor.yaml", True)):
+        res = _sweep(tmp_path / scene, *grid, scene=scene)
+        keys = ["hinf_index"] + (["phi"] if also_phi else [])
+        for key in keys:
+            val = {k: (_phi(m) if key == "phi" else m[key]) for k, m in res.items()}
+            for delta in grid[1]:
+                col = [val[(rho, delta)] for rho in grid[0]]
+                assert col == sorted(col), (scene, key, delta, col)
+            for rho in grid[0]:
+                row = [val[(rho, delta)] for delta in grid[1]]
+                assert row == sorted(row), (scene, key, rho, row)

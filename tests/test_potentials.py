@@ -140,6 +140,62 @@ def test_chargeset_matches_reference_kernel():
                                charge_field(x, pts + [0.3, -1.0, 2.0], q, 2.0), rtol=1e-9)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_smooth_cutoff_is_a_c1_potential_field(dim):
+    """cutoff smooth: w = -grad P (finite differences), w and P go to 0 continuously at delta
+    (no jump, unlike eq. 24), zero beyond, and the Newtonian kernel near the obstacle."""
+    rng = np.random.default_rng(10 + dim)
+    s = rng.normal(0.0, 1.0, (3, dim))
+    x = rng.normal(0.0, 1.5, (40, dim))
+    rho, delta = 0.5, 2.0
+    d = np.linalg.norm(x[:, None] - s[None], axis=-1)
+    x = x[np.all(np.abs(d - delta) > 1e-3, axis=1) & np.all(d > 0.1, axis=1)]
+    w = point_field(x, s, rho, delta, cutoff="smooth")
+    np.testing.assert_allclose(
+        w, -_fd_grad(lambda y: point_potential(y, s, rho, delta, cutoff="smooth"), x),
+        rtol=1e-6, atol=1e-8)
+    ref = np.zeros_like(x)  # the explicit tapered sum
+    for i, xi in enumerate(x):
+        for sl in s:
+            r = np.linalg.norm(xi - sl)
+            if r < delta:
+                ref[i] += rho * (1.0 - (r / delta) ** 2) ** 2 * (xi - sl) / r**3
+    np.testing.assert_allclose(w, ref, rtol=1e-10, atol=1e-12)
+    # approaching delta from inside: field and potential -> 0 (hard: the field jumps)
+    centre = np.zeros((1, dim))
+    u = np.zeros(dim)
+    u[0] = 1.0
+    for eps in (1e-2, 1e-3):
+        xin = (delta - eps) * u[None]
+        assert np.linalg.norm(point_field(xin, centre, rho, delta, cutoff="smooth")) < \
+            20 * rho * eps**2 / delta**4
+        assert 0.0 < point_potential(xin, centre, rho, delta, cutoff="smooth")[0] < \
+            2 * rho * eps**3 / delta**4  # P ~ (4/3) rho eps^3 / delta^4
+        assert np.linalg.norm(point_field(xin, centre, rho, delta)) > 0.9 * rho / delta**2
+    assert np.all(point_field((delta + 1e-3) * u[None], centre, rho, delta, "smooth") == 0.0)
+    # near the obstacle the taper is 1 - O((r / delta)^2): Newtonian
+    near = 0.01 * u[None]
+    np.testing.assert_allclose(point_field(near, centre, rho, delta, "smooth"),
+                               point_field(near, centre, rho, delta), rtol=1e-4)
+
+
+def test_chargeset_smooth_matches_reference_kernel():
+    rng = np.random.default_rng(4)
+    pts = rng.normal(0.0, 1.0, (300, 3))
+    q = rng.uniform(0.0, 1.0, 300)
+    x = rng.normal(0.0, 2.0, (6, 3))
+    for delta in (0.5, 2.0, 50.0):
+        np.testing.assert_allclose(ChargeSet(pts, q, cutoff="smooth").field(x, delta),
+                                   charge_field(x, pts, q, delta, cutoff="smooth"),
+                                   rtol=1e-9, atol=1e-12)
+    box = _box2d()
+    f = ObstacleField([box], 0.5, 1.0, n_points=500, radius=0.1, cutoff="smooth")
+    y = np.array([[2.2, 0.4], [0.5, 0.9], [-0.9, -0.2]])
+    np.testing.assert_allclose(f.field(y), -_fd_grad(f.potential, y), rtol=1e-5, atol=1e-8)
+    with pytest.raises(ValueError, match="cutoff"):
+        ObstacleField([box], 0.5, 1.0, cutoff="soft")
+
+
 # ----------------------------------------------------------------------------- surface form
 def _box2d() -> Box:
     return Box("b", [0.5, -0.2], [1.0, 0.6], euler_deg=[0.0, 0.0, 20.0])

@@ -54,6 +54,7 @@ from mjformation.controllers.base import (
     SolveInfo,
 )
 from mjformation.controllers.potentials import (
+    CUTOFFS,
     ObstacleField,
     PhiParams,
     constraint5,
@@ -80,7 +81,9 @@ class HinfParams:
     drift: ``reference`` | ``paper`` | ``none``; tracking_gain k [1/s]; feedforward: ``slot``
     or ``centre`` velocity; drift_matrix (d, d) [1/s], drift_amplitude (d,) [units/s],
     drift_frequency (d,) [rad/s], drift_phase (d,) [rad] (empty: the paper's);
-    rho [units^3/s]: obstacle charge; delta [units]: sensing range; C: weight of w [-];
+    rho [units^3/s]: obstacle charge; delta [units]: sensing range; cutoff: how the
+    obstacle force ends at delta, ``hard`` (eq. 24 as printed: a jump) or ``smooth`` (tapered
+    to zero with zero slope, attribute (iii); :mod:`potentials`); C: weight of w [-];
     obstacle_model: ``auto`` | ``point`` | ``surface``; boundary_points: quadrature points per
     bulky obstacle; inflate: feel bulky obstacles from the agent's surface grown by their margin
     (kernel distance |x - beta| - (radius + margin)), so bodies, not centres, keep off them;
@@ -110,6 +113,7 @@ class HinfParams:
     drift_phase: tuple[float, ...] = ()
     rho: float = 0.5
     delta: float = 3.0
+    cutoff: str = "hard"
     C: float = 1.0
     obstacle_model: str = "auto"
     boundary_points: int = 1000
@@ -175,6 +179,8 @@ class HinfController(Controller):
             raise ParamError("drift", f"must be one of {', '.join(DRIFTS)}")
         if p.feedforward not in ("slot", "centre"):
             raise ParamError("feedforward", "must be slot or centre")
+        if p.cutoff not in CUTOFFS:
+            raise ParamError("cutoff", f"must be one of {', '.join(CUTOFFS)}")
         if p.obstacle_model not in ("auto", "point", "surface"):
             raise ParamError("obstacle_model", "must be auto, point or surface")
         if p.dismissed not in ("follow", "stop"):
@@ -212,7 +218,8 @@ class HinfController(Controller):
         self.sparse = self.graph.needs_positions
         self.field = ObstacleField(setup.obstacles, p.rho, p.delta, p.obstacle_model,
                                    p.boundary_points, radius=m.radius if p.inflate else 0.0,
-                                   add_margin=p.inflate) if len(setup.obstacles) else None
+                                   add_margin=p.inflate, cutoff=p.cutoff) \
+            if len(setup.obstacles) else None
         self.F, self.amp, self.freq, self.phase = paper_drift(
             self.dim, p.drift_matrix, p.drift_amplitude, p.drift_frequency, p.drift_phase)
         if p.drift == "paper" and (self.F.shape != (self.dim, self.dim)

@@ -34,6 +34,17 @@ charged sheet (line) grows like 1 / h (2 lambda / h in 2-D) as the distance h ->
 potential is infinite at the boundary (attribute (i) of section IV) as long as h is larger
 than the quadrature spacing.
 
+Cut-off at the sensing range (``cutoff``). ``hard`` is eq. (24) as printed: the kernel
+q / s^2 acts for s < delta and jumps to 0 at delta (by rho / delta^2). That contradicts
+attribute (iii) of section IV (the potential is smooth), so ``smooth`` tapers the force:
+
+    |w_k|(s) = q (1 - (s / delta)^2)^2 / s^2                          (s < delta, else 0)
+    P_k(s)   = q (1 / s - 8 / (3 delta) + 2 s / delta^2 - s^3 / (3 delta^4))
+
+(P = int_s^delta |w| ds, so w = -grad P still holds; P and |w| vanish at delta with zero
+slope, P is C^2; near the obstacle, s << delta, both are the Newtonian 1 / s and 1 / s^2 of
+eqs. (23), (25) to first order in s / delta.) delta = inf makes both the plain Newtonian kernel.
+
 Agent size (an addition; the paper's agents are points): for bulky obstacles the distance in
 the kernel can be measured from the surface of the agent's ball, s = |x - beta| - r (r = agent
 radius + obstacle margin): P = sum_k q_k / s_k. This keeps the body off the boundary including
@@ -51,6 +62,7 @@ import numpy as np
 from mjformation.geometry.base import Obstacle
 
 _TINY = 1e-12  # [units^2] floor of squared distances: a point on a charge has no direction
+CUTOFFS = ("hard", "smooth")  # the sensing-range cut-off (module docstring)
 
 
 # ----------------------------------------------------------------------------- phi, eq. (6)
@@ -132,22 +144,32 @@ def pair_gain_bound(p: PhiParams, t: float = 0.0, n_grid: int = 4001) -> float:
 
 # ----------------------------------------------------------------------------- kernels
 def point_field(x: np.ndarray, centres: np.ndarray, rho: float | np.ndarray,
-                delta: float) -> np.ndarray:
+                delta: float, cutoff: str = "hard") -> np.ndarray:
     """w (N, d) of eq. (25): sum_l rho_il (x_i - s_l) / |x_i - s_l|^3, rho_il = 0 beyond delta.
 
-    x: (N, d) agents; centres: (L, d) point obstacles s_l; rho: scalar or (L,) charges.
+    x: (N, d) agents; centres: (L, d) point obstacles s_l; rho: scalar or (L,) charges;
+    cutoff: ``hard`` (eq. 24) or ``smooth`` (module docstring).
     """
     q = np.broadcast_to(np.asarray(rho, float), (len(centres),))
-    return ChargeSet(np.asarray(centres, float).reshape(len(q), -1), q).field(
+    return ChargeSet(np.asarray(centres, float).reshape(len(q), -1), q, cutoff=cutoff).field(
         np.asarray(x, float), delta)
 
 
 def point_potential(x: np.ndarray, centres: np.ndarray, rho: float | np.ndarray,
-                    delta: float) -> np.ndarray:
+                    delta: float, cutoff: str = "hard") -> np.ndarray:
     """P (N,) of eq. (23): sum_l rho_il / |x_i - s_l| (0 for obstacles beyond delta)."""
     q = np.broadcast_to(np.asarray(rho, float), (len(centres),))
-    return ChargeSet(np.asarray(centres, float).reshape(len(q), -1), q).potential(
+    return ChargeSet(np.asarray(centres, float).reshape(len(q), -1), q, cutoff=cutoff).potential(
         np.asarray(x, float), delta)
+
+
+def _smooth_taper(s: np.ndarray, delta: float) -> np.ndarray:
+    """(1 - (s / delta)^2)^2 for s < delta, 0 beyond (s = inf there) [-], same shape as s."""
+    r2 = np.minimum(s / delta, 1.0)
+    r2 *= r2
+    np.subtract(1.0, r2, out=r2)
+    r2 *= r2
+    return r2
 
 
 def _sq_dist(x: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -167,16 +189,21 @@ class ChargeSet:
 
         P(x) = sum_k q_k / s_k,   w(x) = -grad P = sum_k q_k (x - p_k) / (|x - p_k| s_k^2),
 
-    over the charges with s_k < delta. For a bulky obstacle this is infinite wherever the agent's
-    ball touches a boundary point, so the agent's body (not only its centre) is kept off the
-    boundary, corners included (the union of balls around the boundary is the obstacle grown by
-    the radius). |x - p|^2 = [x, |x|^2, 1] . [-2 p, 1, |p|^2] gives all (N, K) squared distances
+    over the charges with s_k < delta (``cutoff`` ``hard``; ``smooth`` multiplies each force by
+    (1 - (s_k / delta)^2)^2 and uses the matching potential, see the module docstring). For a
+    bulky obstacle this is infinite wherever the agent's ball touches a boundary point, so the
+    agent's body (not only its centre) is kept off the boundary, corners included (the union of
+    balls around the boundary is the obstacle grown by the radius). |x - p|^2 = [x, |x|^2, 1] .
+    [-2 p, 1, |p|^2] gives all (N, K) squared distances
     in one product, and [sum_k c_ik, sum_k c_ik p_k] = c [1, p] the two sums of the field in
     another, so the (N, K) work is a few elementwise passes (no (N, K, d) array).
     """
 
     def __init__(self, points: np.ndarray, charges: np.ndarray,
-                 radius: float | np.ndarray = 0.0):
+                 radius: float | np.ndarray = 0.0, cutoff: str = "hard"):
+        if cutoff not in CUTOFFS:
+            raise ValueError(f"cutoff must be one of {CUTOFFS}, got {cutoff!r}")
+        self.cutoff = cutoff
         self.points = np.asarray(points, float)
         self.charges = np.asarray(charges, float)
         k, d = self.points.shape
@@ -236,9 +263,12 @@ class ChargeSet:
         if got is None:
             return np.zeros_like(x, dtype=float)
         dist, s = got
+        taper = _smooth_taper(s, delta) if self.cutoff == "smooth" else None
         s *= s
         s *= dist
         np.divide(self.charges, s, out=s)  # c_ik = q_k / (|x - p| s^2)
+        if taper is not None:
+            s *= taper
         S = s @ self._Q  # (N, 1 + d): sum_k c_ik and sum_k c_ik p_k
         return x * S[:, :1] - S[:, 1:]
 
@@ -250,7 +280,13 @@ class ChargeSet:
         got = self._surface_distance(x, delta)
         if got is None:
             return np.zeros(len(x))
-        return (1.0 / got[1]) @ self.charges
+        s = got[1]
+        if self.cutoff == "hard":
+            return (1.0 / s) @ self.charges
+        inside = s < delta
+        sd = np.where(inside, s, delta) / delta  # s / delta, 1 (P = 0) beyond
+        p = (1.0 / sd - 8.0 / 3.0 + 2.0 * sd - sd**3 / 3.0) / delta
+        return np.where(inside, p, 0.0) @ self.charges
 
     def translated(self, offset: np.ndarray) -> ChargeSet:
         """The same charges moved rigidly by offset (d,) (a moving obstacle)."""
@@ -266,8 +302,10 @@ class ChargeSet:
         return new
 
 
-def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
-    """sum_k q_k (x_i - p_k) / |x_i - p_k|^3 over the charges within delta of x_i: (N, d).
+def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float,
+                 cutoff: str = "hard") -> np.ndarray:
+    """sum_k q_k (x_i - p_k) / |x_i - p_k|^3 over the charges within delta of x_i: (N, d)
+    (times (1 - |x_i - p_k|^2 / delta^2)^2 for ``cutoff`` ``smooth``).
 
     x: (N, d); pts: (K, d) charge positions; q: (K,) charges [rho units]. (The reference
     implementation; :class:`ChargeSet` is the fast one.)
@@ -276,6 +314,8 @@ def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float) ->
         return np.zeros_like(x, dtype=float)
     r2 = _sq_dist(x, pts)
     c = np.where(r2 < delta * delta, q[None, :] / (r2 * np.sqrt(r2)), 0.0)  # (N, K)
+    if cutoff == "smooth":
+        c *= np.clip(1.0 - r2 / delta**2, 0.0, None) ** 2
     return x * c.sum(1)[:, None] - c @ pts
 
 
@@ -330,7 +370,8 @@ class ObstacleField:
 
     Args:
         obstacles: the obstacles at t = 0; rho: repulsion coefficient [units^3/s];
-        delta: sensing range [units]; model: ``auto`` (point obstacles by eq. (25), every other
+        delta: sensing range [units]; cutoff: ``hard`` (eq. 24) or ``smooth`` (module
+        docstring); model: ``auto`` (point obstacles by eq. (25), every other
         shape by the surface integral (26)), ``point`` (every obstacle as a point charge at its
         centre) or ``surface`` (every obstacle with a boundary by (26));
         n_points: quadrature points asked from each boundary; radius [units]: bulky obstacles
@@ -349,9 +390,12 @@ class ObstacleField:
 
     def __init__(self, obstacles: Sequence[Obstacle], rho: float, delta: float,
                  model: str = "auto", n_points: int = 1000, radius: float = 0.0,
-                 add_margin: bool = True):
+                 add_margin: bool = True, cutoff: str = "hard"):
         if model not in ("auto", "point", "surface"):
             raise ValueError(f"model must be auto, point or surface, got {model!r}")
+        if cutoff not in CUTOFFS:
+            raise ValueError(f"cutoff must be one of {CUTOFFS}, got {cutoff!r}")
+        self.cutoff = cutoff
         self._static = tuple(obstacles)  # kept alive, so identity means 'not moved'
         self.rho, self.delta = float(rho), float(delta)
         self.point_names: list[str] = []
@@ -371,13 +415,15 @@ class ObstacleField:
         self.dim = len(obstacles[0].center) if len(obstacles) else 0
         self.point_centres = np.array(point_centres, float).reshape(len(point_centres),
                                                                     self.dim)
-        self._sets = [ChargeSet(sc.points, sc.charges, sc.radius) for sc in self.surfaces]
+        self._sets = [ChargeSet(sc.points, sc.charges, sc.radius, cutoff)
+                      for sc in self.surfaces]
         self._all = ChargeSet(np.vstack([sc.points for sc in self.surfaces]),
                               np.concatenate([sc.charges for sc in self.surfaces]),
                               np.concatenate([np.full(len(sc.charges), sc.radius)
-                                              for sc in self.surfaces])) \
+                                              for sc in self.surfaces]), cutoff) \
             if self.surfaces else None
-        self._points = ChargeSet(self.point_centres, np.full(len(self.point_centres), self.rho))
+        self._points = ChargeSet(self.point_centres, np.full(len(self.point_centres), self.rho),
+                                 cutoff=cutoff)
         self._centres0 = np.array([sc.center0 for sc in self.surfaces]).reshape(
             len(self.surfaces), self.dim)
         self._index = {sc.name: k for k, sc in enumerate(self.surfaces)}
@@ -412,7 +458,7 @@ class ObstacleField:
             if k is not None:
                 pcs[k] = ob.center
         points = self._points if np.array_equal(pcs, self.point_centres) else \
-            ChargeSet(pcs, self._points.charges)
+            ChargeSet(pcs, self._points.charges, cutoff=self.cutoff)
         return sets, (None if moved else self._all), centres, points
 
     def field(self, x: np.ndarray, obstacles: Sequence[Obstacle] | None = None) -> np.ndarray:
