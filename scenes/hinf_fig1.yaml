@@ -1,6 +1,8 @@
 # The paper's Fig. 1 as a run: a hybrid multi-agent system firing all six events in order,
 # form -> transform 1 -> split -> unite -> transform 2 -> dismiss, each by a guard on what the
-# agents see (time, region, sensing an obstacle, having passed it, time in the vertex).
+# agents see (time, region, sensing an obstacle, having passed it, time in the vertex). At the
+# split the two sub-groups leave the common reference and follow their own paths round the
+# rock (waypoints above and below it); the unite blends them back onto the common one.
 name: hinf_fig1
 description: "H-inf Fig. 1 showcase: form, transform 1, split, unite, transform 2, dismiss"
 sim: {timestep: 0.002, control_period: 0.004, duration: 46.0, seed: 3, plant: linear}
@@ -33,10 +35,12 @@ automaton:
     scattered: {shape: none}
     ring: {shape: circle, radius: 1.0, assignment: nearest}
     column: {shape: line, spacing: 0.6, axis: [1.0, 0.0], assignment: nearest}
-    pair:
+    pair:  # the split: each sub-group its own line and its own path around the rock
       groups:
-        - {agents: [0, 1, 2], shape: line, spacing: 0.6, axis: [1.0, 0.0], center_offset: [0.0, 1.6], assignment: nearest}
-        - {agents: [3, 4, 5], shape: line, spacing: 0.6, axis: [1.0, 0.0], center_offset: [0.0, -1.6], assignment: nearest}
+        - {agents: [0, 1, 2], shape: line, spacing: 0.6, axis: [1.0, 0.0], center_offset: [0.0, 1.6], assignment: nearest,
+           reference: {kind: waypoints, points: [[7.0, 1.0], [10.0, 2.2], [14.0, 2.2], [17.0, 1.0]], speed: 0.5}}
+        - {agents: [3, 4, 5], shape: line, spacing: 0.6, axis: [1.0, 0.0], center_offset: [0.0, -1.6], assignment: nearest,
+           reference: {kind: waypoints, points: [[7.0, -1.0], [10.0, -2.2], [14.0, -2.2], [17.0, -1.0]], speed: 0.5}}
     block: {shape: grid, columns: 3, spacing: 0.8, assignment: nearest}
     wide: {shape: circle, radius: 1.4, assignment: nearest}
     free: {shape: none}

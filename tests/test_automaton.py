@@ -103,6 +103,19 @@ def test_parse_builds_vertices_edges_and_labels():
      "automaton.edges.0.guard.region.box", "low and high"),
     (lambda r: r["edges"][0].update(guard={"time": 1, "after": 2}), "automaton.edges.0.guard",
      "exactly one"),
+    (lambda r: r["vertices"].update(pair={"groups": [
+        {"agents": [0, 1], "reference": {"kind": "spiral"}}, {"agents": [2, 3]}]}),
+     "automaton.vertices.pair.groups.0.reference.kind", "unknown reference kind"),
+    (lambda r: r["vertices"].update(pair={"groups": [
+        {"agents": [0, 1], "reference": {"kind": "straight", "speed": 2}}, {"agents": [2, 3]}]}),
+     "automaton.vertices.pair.groups.0.reference.speed", "unknown key"),
+    (lambda r: r["vertices"].update(pair={"groups": [
+        {"agents": [0, 1], "reference": {"velocity": [1, 0]}}, {"agents": [2, 3]}]}),
+     "automaton.vertices.pair.groups.0.reference.kind", "needs a kind"),
+    (lambda r: r["vertices"].update(pair={"groups": [
+        {"agents": [0, 1], "reference": {"kind": "waypoints", "points": [[0, 0]]}},
+        {"agents": [2, 3]}]}),
+     "automaton.vertices.pair.groups.0.reference.points", "at least 2 points"),
 ])
 def test_parse_errors_name_the_key_path(mutate, key, text):
     raw = _trench_raw()
@@ -271,6 +284,59 @@ def test_split_unite_and_dismiss():
     off = outs[-1]
     assert off.mode == "off" and not off.active.any() and sup.links("off") == []
     assert outs[10].active.all()
+
+
+def test_split_groups_follow_their_own_references_and_rejoin():
+    """A split with per-group paths: group A goes straight from where its slots were at the
+    switch (relative path), group B along absolute waypoints; the common reference keeps
+    moving; the unite blends both back onto it."""
+    T = 1.0  # transition_time [s]
+    raw = {"initial": "one", "transition_time": T,
+           "vertices": {
+               "one": {"shape": "square", "spacing": 1.0},
+               "two": {"groups": [
+                   {"agents": [0, 3], "shape": "line", "spacing": 1.0, "center_offset": [0, 2],
+                    "reference": {"kind": "straight", "velocity": [0.0, 1.0]}},
+                   {"agents": [1, 2], "shape": "line", "spacing": 1.0,
+                    "reference": {"kind": "waypoints", "points": [[5, -3], [5, -7]],
+                                  "speed": 0.8}}]},
+               "three": {"shape": "square", "spacing": 1.0}},
+           "edges": [{"from": "one", "label": "split", "to": "two", "guard": {"time": 1.0}},
+                     {"from": "two", "label": "unite", "to": "three", "guard": {"after": 3.0}}]}
+    auto = parse_automaton(raw, 4, 2, "f")
+    assert auto.vertices["two"].groups[0].path.relative
+    assert not auto.vertices["two"].groups[1].path.relative
+    sup = Supervisor(auto)
+    dt, v = 0.01, np.array([0.5, 0.0])
+    outs = _run(sup, 600, dt, v=tuple(v))
+    t_split = next(e["t"] for e in sup.events if e["label"] == "split")
+    t_unite = next(e["t"] for e in sup.events if e["label"] == "unite")
+    assert t_split == pytest.approx(1.0) and t_unite == pytest.approx(4.0)
+    k0 = round(t_split / dt)
+    start_a = v * t_split + np.array([0.0, 2.0])  # common centre + R center_offset
+    for k in range(k0 + round(T / dt) + 1, round(t_unite / dt)):  # after the blend
+        tau = k * dt - t_split
+        ref = outs[k].reference
+        assert outs[k].mode == "two"
+        np.testing.assert_allclose(ref.positions[[0, 3]].mean(0),
+                                   start_a + np.array([0.0, tau]), atol=1e-12)
+        wp = np.array([5.0, -3.0 - min(0.8 * tau, 4.0)])
+        np.testing.assert_allclose(ref.positions[[1, 2]].mean(0), wp, atol=1e-12)
+        np.testing.assert_allclose(ref.velocities[[0, 3]], [[0.0, 1.0]] * 2, atol=1e-12)
+        # the line shape rides on the group's own centre (axis x, spacing 1)
+        np.testing.assert_allclose(abs(ref.positions[0, 0] - ref.positions[3, 0]), 1.0)
+    # velocities are the time derivative of the slots, blends included (central differences
+    # away from the kinks: the switches and the blends' ends)
+    kinks = np.array([t_split, t_split + T, t_unite, t_unite + T])
+    for k in range(k0 - 10, round((t_unite + T) / dt) + 10):
+        if np.min(np.abs(k * dt - kinks)) < 1.5 * dt:
+            continue
+        fd = (outs[k + 1].reference.positions - outs[k - 1].reference.positions) / (2 * dt)
+        np.testing.assert_allclose(outs[k].reference.velocities, fd, atol=1e-2)
+    # rejoined: after the unite's blend the slots are the common square again
+    end = outs[round(t_unite / dt) + round(T / dt) + 2]
+    assert end.mode == "three" and end.neighbours is None
+    np.testing.assert_allclose(end.reference.offsets, SQUARE, atol=1e-12)
 
 
 def test_manual_fire_respects_the_automaton():

@@ -33,7 +33,18 @@ radius, spacing, phase_deg, axis, columns, offsets, assignment) through
 :func:`mjformation.formation.shapes.offsets`. ``groups`` (a split) partition the agents into
 sub-groups, each with its own shape and reference-centre offset ``center_offset`` (d,); pairs in
 different groups do not interact (``SupervisorOutput.neighbours``), and an edge to a vertex
-without groups unites them. ``assignment: nearest`` re-assigns agents to slots at the switch
+without groups unites them. A group may also have its own ``reference`` (any reference kind of
+the scenario vocabulary, e.g. ``{kind: waypoints, points: [...], speed: 0.5}``): while the
+vertex is active that group's centre follows it instead of the common reference,
+
+    c_g(t) = s_g + path_g(t - t_enter),   slots_g = c_g(t) + R (o_g - center_offset_g)
+
+with tau = t - t_enter [s] the time in the vertex and s_g = the group's slot centre at the
+switch (common centre + R center_offset) for kinds whose ``start`` is omitted (straight, wave,
+shifting_wave, helix; their path then starts at 0), s_g = 0 for absolute paths (waypoints,
+static, or an explicit ``start``). At the next switch (a unite) the slots blend from where the
+groups are back onto the common reference over ``transition_time``, so the groups rejoin.
+``assignment: nearest`` re-assigns agents to slots at the switch
 (minimum sum of squared distances, within each group), so the straight blend paths do not
 cross (Turpin et al., CAPT). ``align: true`` turns the shape with the reference heading
 (about z in 3-D).
@@ -73,7 +84,7 @@ from mjformation.scenario.schema import ASSIGNMENTS, SHAPES, FormationConfig
 
 SHAPE_KEYS = tuple(f.name for f in dataclasses.fields(FormationConfig))
 VERTEX_KEYS = SHAPE_KEYS + ("groups", "align", "dwell", "transition_time")
-GROUP_KEYS = SHAPE_KEYS + ("agents", "center_offset")
+GROUP_KEYS = SHAPE_KEYS + ("agents", "center_offset", "reference")
 TOP_KEYS = ("initial", "vertices", "edges", "events", "dwell", "transition_time", "delta",
             "align")
 EDGE_KEYS = ("from", "label", "to", "guard")
@@ -334,13 +345,25 @@ class AnyGuard(Guard):
 @dataclass(frozen=True)
 class Group:
     """One (sub-)group of a vertex: agents (n_g,), their slot offsets (n_g, d) including the
-    group's centre offset, the assignment rule and the formation links between its slots."""
+    group's centre offset, the assignment rule and the formation links between its slots;
+    path: the group's own centre path while its vertex is active (None: the common one)."""
 
     agents: tuple[int, ...]
     slots: np.ndarray
     center_offset: np.ndarray
     assignment: str
     links: tuple[tuple[int, int], ...]
+    path: GroupPath | None = None
+
+
+@dataclass(frozen=True)
+class GroupPath:
+    """A sub-group's own centre path (module docstring): ``path`` the reference kind's
+    :class:`CentrePath` in seconds since the switch; ``relative``: it starts at 0 and is
+    added to the group's slot centre at the switch (kinds with an omitted ``start``)."""
+
+    path: Any
+    relative: bool
 
 
 @dataclass(frozen=True)
@@ -544,12 +567,30 @@ def shape_links(slots: np.ndarray, tol: float = 0.05) -> tuple[tuple[int, int], 
 
 
 def _group(raw: Mapping[str, Any], agents: tuple[int, ...], center_offset: np.ndarray, dim: int,
-           file: str, key: str) -> Group:
+           file: str, key: str, reference: Any = None) -> Group:
     from mjformation.formation.shapes import offsets
 
     cfg = _shape_config(raw, len(agents), dim, file, key)
     slots = offsets(cfg, len(agents), dim) + center_offset
-    return Group(agents, slots, center_offset, cfg.assignment, shape_links(slots))
+    path = None if reference is None else _group_path(reference, dim, file, f"{key}.reference")
+    return Group(agents, slots, center_offset, cfg.assignment, shape_links(slots), path)
+
+
+def _group_path(raw: Any, dim: int, file: str, key: str) -> GroupPath:
+    """A group's ``reference:`` mapping -> :class:`GroupPath` (validated like the scenario's
+    reference; ``time_unit`` is not offered: group paths run in seconds)."""
+    from mjformation.formation.reference import defaulted_params, make_centre_path
+
+    if not isinstance(raw, Mapping):
+        raise _err("must be a mapping with a kind (a reference spec)", file, key, raw)
+    if "kind" not in raw:
+        raise _err("needs a kind (straight, wave, waypoints, helix, ...)", file, f"{key}.kind",
+                   None)
+    kind = raw["kind"]
+    params = defaulted_params(kind, {k: v for k, v in raw.items() if k != "kind"}, dim, file,
+                              key)
+    relative = "start" in params and params["start"] is None
+    return GroupPath(make_centre_path(kind, params, dim), relative)
 
 
 def _vertex(name: str, raw: Any, n: int, dim: int, defaults: Mapping[str, Any], file: str,
@@ -589,7 +630,7 @@ def _vertex(name: str, raw: Any, n: int, dim: int, defaults: Mapping[str, Any], 
             co = rg.get("center_offset", rg.get("centre_offset"))
             co = np.zeros(dim) if co is None else _vec(co, dim, file, f"{gk}.center_offset")
             groups.append(_group({k: x for k, x in rg.items() if k in SHAPE_KEYS},
-                                 tuple(agents), co, dim, file, gk))
+                                 tuple(agents), co, dim, file, gk, rg.get("reference")))
         missing = [a for a in range(n) if a not in seen]
         if missing:
             raise _err(f"the groups must partition the agents; missing {missing}", file,
@@ -738,6 +779,7 @@ class Supervisor:
         self._direction[0] = 1.0
         self._heading = 0.0
         self._base_offsets: np.ndarray | None = None
+        self._starts: dict[int, np.ndarray] = {}  # group -> s_g of its own path (this vertex)
         self._started = False
 
     # ------------------------------------------------------------------ slot bookkeeping
@@ -761,9 +803,41 @@ class Supervisor:
             R[:2, :2] = [[c, -s], [s, c]]
         return R
 
+    def _enter(self, v: Vertex, base: RefSample) -> None:
+        """Entering v: the start s_g of every group with its own path (module docstring)."""
+        R = self._rotation(v)
+        self._starts = {}
+        for k, g in enumerate(v.groups):
+            if g.path is not None:
+                self._starts[k] = np.asarray(base.centre, float) + R @ g.center_offset \
+                    if g.path.relative else np.zeros(self.dim)
+
+    def _group_paths(self, v: Vertex, t: float, base: RefSample, O: np.ndarray,
+                     dO: np.ndarray, ddO: np.ndarray, R: np.ndarray, omega: float) -> None:
+        """Overwrite (in place) the offsets of the groups with their own path:
+        O = c_g(tau) + R (o - center_offset) - c(t), and its first two time derivatives."""
+        tau = np.array([t - self.t_enter])
+        cv = np.asarray(base.centre_velocity, float)
+        c_acc = base.accelerations.mean(0)
+        for k, g in enumerate(v.groups):
+            if g.path is None:
+                continue
+            a = np.asarray(g.agents)
+            pos, vel, acc = (x[0] for x in g.path.path.evaluate(tau))
+            rel = O[a] - R @ g.center_offset  # R (o - center_offset), per agent of the group
+            rot_v = np.zeros_like(rel)
+            rot_a = np.zeros_like(rel)
+            if v.align and omega != 0.0:
+                rot_v[:, 0], rot_v[:, 1] = -omega * rel[:, 1], omega * rel[:, 0]
+                rot_a[:, :2] = -omega * omega * rel[:, :2]
+            O[a] = self._starts[k] + pos + rel - base.centre
+            dO[a] = vel + rot_v - cv
+            ddO[a] = acc + rot_a - c_acc
+
     def _target(self, v: Vertex, base: RefSample, positions: np.ndarray,
-                velocities: np.ndarray, omega: float) -> tuple[np.ndarray, ...]:
-        """(offsets, d/dt, d2/dt2) (N, d) of vertex v's slots now (no blending)."""
+                velocities: np.ndarray, omega: float, t: float = 0.0
+                ) -> tuple[np.ndarray, ...]:
+        """(offsets, d/dt, d2/dt2) (N, d) of vertex v's slots now (no blending); t [s]."""
         if v.kind == BASE:
             c_acc = base.accelerations.mean(0)
             return (base.offsets, base.velocities - base.centre_velocity,
@@ -775,13 +849,18 @@ class Supervisor:
         R = self._rotation(v)
         O = o @ R.T
         if not v.align or omega == 0.0:
-            return O, np.zeros_like(O), np.zeros_like(O)
-        # d/dt R(theta) o = omega R S o, S the +90 deg turn in the xy plane (omega' neglected)
-        SO = np.zeros_like(O)
-        SO[:, 0], SO[:, 1] = -O[:, 1], O[:, 0]
-        SSO = np.zeros_like(O)
-        SSO[:, :2] = -O[:, :2]
-        return O, omega * SO, omega * omega * SSO
+            dO, ddO = np.zeros_like(O), np.zeros_like(O)
+        else:
+            # d/dt R(theta) o = omega R S o, S the +90 deg turn in the xy plane (omega'
+            # neglected)
+            SO = np.zeros_like(O)
+            SO[:, 0], SO[:, 1] = -O[:, 1], O[:, 0]
+            SSO = np.zeros_like(O)
+            SSO[:, :2] = -O[:, :2]
+            dO, ddO = omega * SO, omega * omega * SSO
+        if self._starts:
+            self._group_paths(v, t, base, O, dO, ddO, R, omega)
+        return O, dO, ddO
 
     def _nearest(self, v: Vertex, rel: np.ndarray) -> None:
         """Re-assign v's slots within each group to the agents' current offsets rel (N, d)."""
@@ -839,11 +918,12 @@ class Supervisor:
             v0 = auto.vertices[self.mode]
             if v0.kind == SHAPE:
                 self._nearest(v0, positions - base.centre)
+            self._enter(v0, base)
         new: list[dict[str, Any]] = []
         v = auto.vertices[self.mode]
         active = np.ones(self.n, bool) if v.kind != DISMISSED else np.zeros(self.n, bool)
         centre = positions[active].mean(0) if active.any() else positions.mean(0)
-        target = self._target(v, base, positions, velocities, omega)
+        target = self._target(v, base, positions, velocities, omega, t)
         ctx = GuardContext(t, t - self.t_enter, positions, velocities, centre,
                            self._direction, obstacles, target[0])
         take: tuple[Edge, str, float, bool] | None = None
@@ -877,12 +957,13 @@ class Supervisor:
                 v = auto.vertices[self.mode]
                 if v.kind == SHAPE:
                     self._nearest(v, positions - base.centre)
+                self._enter(v, base)
                 if v.kind == DISMISSED or v.transition_time <= 0:
                     self._blend = None
                 else:
                     self._blend = (t, v.transition_time, now[0].copy())
                 new.append(self._log(step, t, e, why, False, tg))
-                target = self._target(v, base, positions, velocities, omega)
+                target = self._target(v, base, positions, velocities, omega, t)
                 active = np.ones(self.n, bool) if v.kind != DISMISSED else \
                     np.zeros(self.n, bool)
         O, dO, ddO = self._offsets(t, target)
