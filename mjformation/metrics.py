@@ -5,7 +5,11 @@ Thesis definitions (one stacked norm over all agents, positions only; T control 
                      (the thesis averages the error seen at each of its steps), ``final`` = e_T;
     energy           sum_{k<T} || stack_i u_i,k ||_2  (not squared) [input units * steps];
     distance         sum_{k<T} || stack_i (p_i,k+1 - p_i,k) ||_2  ("units travelled");
-    path_length      per agent, sum_k || p_i,k+1 - p_i,k ||_2 (what a reader usually means).
+    path_length      per agent, sum_k || p_i,k+1 - p_i,k ||_2 (what a reader usually means);
+    shape error      s_k = || stack_i ((p_i,k - pbar_k) - (r_i,k - rbar_k)) ||_2, the formation
+                     error with both centroids removed: how far the *shape* is from the slots'
+                     wherever the group is (the slot-tracking error above also counts a
+                     formation carried off its reference, e.g. by the H-inf paper's drift).
 Safety: min_obstacle_clearance = min over k, i, obstacles of signed surface distance minus the
 agent radius (negative = penetration); min_agent_distance = min over k, i < j of
 ||p_i - p_j|| - 2 radius. Contacts: number of control steps in which any physics substep had
@@ -26,6 +30,13 @@ from mjformation.sim.log import Trajectory
 def formation_error_series(traj: Trajectory) -> np.ndarray:
     """(T+1,) e_k = || stacked position error ||_2."""
     err = traj.positions - traj.ref_positions
+    return np.sqrt((err**2).sum(axis=(1, 2)))
+
+
+def shape_error_series(traj: Trajectory) -> np.ndarray:
+    """(T+1,) s_k = || stacked centred position error ||_2 (module docstring)."""
+    err = traj.positions - traj.ref_positions
+    err = err - err.mean(axis=1, keepdims=True)  # (p - pbar) - (r - rbar)
     return np.sqrt((err**2).sum(axis=(1, 2)))
 
 
@@ -84,6 +95,7 @@ def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
     """All metrics of a run (see the module docstring); keys are a stable interface."""
     T = traj.steps
     e = formation_error_series(traj)
+    se = shape_error_series(traj)
     ctime = traj.controller_time
     clearance = obstacle_clearance_series(traj, obstacles, radius)
     agent_gap = agent_distance_series(traj, radius)
@@ -103,6 +115,12 @@ def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
             "final": float(e[-1]),
             "max": float(e.max()),
             "initial": float(e[0]),
+        },
+        "shape_error": {
+            "mean": float(se[:T].mean()) if T else float(se[0]),
+            "final": float(se[-1]),
+            "max": float(se.max()),
+            "initial": float(se[0]),
         },
         "energy": float(energy_series(traj).sum()),
         "distance": float(distance_series(traj).sum()),

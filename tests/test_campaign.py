@@ -122,3 +122,26 @@ def test_grid_args_and_specs():
     assert len(specs) == 6 and len({s.key for s in specs}) == 6
     with pytest.raises(ScenarioError):
         parse_grid_args(["hinf.rho"])
+
+
+def test_sweep_tables_per_metric_do_not_overwrite_each_other(tmp_path):
+    """``sweep --resume --metric X`` over a folder adds results_X.* next to results.*."""
+    from mjformation.campaign.sweep import write_sweep
+
+    def record(rho, index, applied):
+        return {"key": f"k{rho}", "status": "ok",
+                "spec": {"label": f"rho={rho}", "tags": {"hinf.rho": rho}},
+                "metrics": {"hinf_index": index, "hinf": {"index_applied": applied},
+                            "shape_error": {"mean": 0.0}, "min_obstacle_clearance": 0.3,
+                            "contacts": {"agent_obstacle": 0, "agent_agent": 0}}}
+
+    recs = [record(0.1, 1e-6, 5e-5), record(1.0, 2e-5, 3e-5)]
+    grid = {"hinf.rho": [0.1, 1.0]}
+    write_sweep(recs, grid, "hinf_index", tmp_path)
+    first = (tmp_path / "results.md").read_text()
+    files = write_sweep(recs, grid, "hinf.index_applied", tmp_path)
+    assert (tmp_path / "results.md").read_text() == first  # untouched
+    assert tmp_path / "results_hinf_index_applied.md" in files
+    table = (tmp_path / "results_hinf_index_applied.md").read_text()
+    assert "hinf.index_applied" in table and "3e-05" in table and "shape_error_mean" in table
+    assert (tmp_path / "sweep_hinf_index_applied.png").exists()

@@ -39,6 +39,11 @@ def test_hand_computed_metrics():
     assert m["formation_error"]["mean"] == pytest.approx((4.0 + 1.0) / 2)
     assert m["formation_error"]["final"] == pytest.approx(0.0)
     assert m["formation_error"]["max"] == pytest.approx(4.0)
+    # shape error, centroids removed: step 0 errors (0,0),(0,-4) -> (0,2),(0,-2): sqrt(8);
+    # step 1 (0,1),(0,0) -> (0,.5),(0,-.5): sqrt(.5); step 2: 0
+    assert m["shape_error"]["mean"] == pytest.approx((np.sqrt(8.0) + np.sqrt(0.5)) / 2)
+    assert m["shape_error"]["initial"] == pytest.approx(np.sqrt(8.0))
+    assert m["shape_error"]["final"] == pytest.approx(0.0)
     # energy: ||(3,4,0,0)|| + ||(0,0,1,0)|| = 5 + 1
     assert m["energy"] == pytest.approx(6.0)
     # thesis distance: ||(0,1,0,0)|| + ||(0,0,0,2)|| = 1 + 2; per agent: [1, 2]
@@ -55,6 +60,19 @@ def test_hand_computed_metrics():
     assert m["controller_time"]["median_s"] == pytest.approx(0.002)
     assert m["real_time_factor"] == pytest.approx(1.0 / 2.0)
     assert m["steps"] == 2
+
+
+def test_shape_error_ignores_where_the_formation_went():
+    """A formation carried off its reference rigidly (H-inf paper drift): the slot-tracking
+    error grows, the shape error stays that of the shape."""
+    import dataclasses
+
+    traj = two_step_trajectory()
+    moved = dataclasses.replace(traj, positions=traj.positions + np.array([5.0, -7.0]))
+    a = compute_metrics(traj, [], radius=0.25)
+    b = compute_metrics(moved, [], radius=0.25)
+    assert b["formation_error"]["mean"] > a["formation_error"]["mean"] + 4.0
+    assert b["shape_error"] == pytest.approx(a["shape_error"])
 
 
 def test_no_obstacles_gives_null_clearance():

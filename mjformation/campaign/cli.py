@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from mjformation.campaign.executors import EXECUTORS
+from mjformation.campaign.sweep import DEFAULT_METRIC
 
 
 def _executor_args(p: argparse.ArgumentParser) -> None:
@@ -43,7 +44,8 @@ def add_sweep(sub) -> None:
     p.add_argument("file", help="scenario file or built-in name")
     p.add_argument("--grid", action="append", required=True, metavar="KEY=V1,V2,...",
                    help="one axis of the grid (repeatable)")
-    p.add_argument("--metric", default="hinf_index", help="metric (dotted path in metrics.json)")
+    p.add_argument("--metric", default=DEFAULT_METRIC,
+                   help="metric (dotted path in metrics.json)")
     p.add_argument("--controller")
     p.add_argument("--plant", choices=("linear", "mujoco"))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")

@@ -11,18 +11,26 @@ from typing import Any
 
 from mjformation.campaign.tables import flatten, lookup, write_tables
 
+DEFAULT_METRIC = "hinf_index"
+
 
 def write_sweep(records: list[dict[str, Any]], grid: dict[str, list[Any]], metric: str,
                 out: Path, title: str = "") -> list[Path]:
+    """results.{csv,json,md} for the default metric, results_<metric>.* for another one (so a
+    ``--resume --metric`` pass over the same folder adds a table instead of replacing it),
+    and the heat map / curves ``sweep_<metric>.png``. The shape error (centroids removed) is
+    the formation column: with a drift-driven group motion the slot-tracking error measures
+    where the group went, not its shape."""
     rows = []
     for rec in records:
         row = flatten(rec, extra=[metric])
         row[metric] = lookup(rec.get("metrics"), metric)
         rows.append(row)
     keys = list(grid)
-    cols = keys + ["status", metric, "formation_error_mean", "min_obstacle_clearance",
+    cols = keys + ["status", metric, "shape_error_mean", "min_obstacle_clearance",
                    "contacts_agent_obstacle"]
-    files = write_tables(rows, out, cols, title=title or f"sweep of {metric}")
+    stem = "results" if metric == DEFAULT_METRIC else f"results_{metric.replace('.', '_')}"
+    files = write_tables(rows, out, cols, title=title or f"sweep of {metric}", stem=stem)
     files += plot_sweep(rows, grid, metric, out)
     return files
 

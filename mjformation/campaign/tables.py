@@ -16,6 +16,7 @@ METRIC_COLUMNS = (
     ("time_s", lambda m: m["wall_time_s"]),
     ("formation_error_mean", lambda m: m["formation_error"]["mean"]),
     ("formation_error_final", lambda m: m["formation_error"]["final"]),
+    ("shape_error_mean", lambda m: m["shape_error"]["mean"]),
     ("distance", lambda m: m["distance"]),
     ("energy", lambda m: m["energy"]),
     ("path_length_sum", lambda m: sum(m["path_length"])),
@@ -79,23 +80,23 @@ def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> st
 
 
 def write_tables(rows: Sequence[dict[str, Any]], out: Path, columns: Sequence[str],
-                 title: str = "") -> list[Path]:
-    """results.csv (all columns), results.json, results.md (``columns``)."""
+                 title: str = "", stem: str = "results") -> list[Path]:
+    """<stem>.csv (all columns), <stem>.json, <stem>.md (``columns``)."""
     out.mkdir(parents=True, exist_ok=True)
     all_cols: list[str] = []
     for r in rows:
         for k in r:
             if k not in all_cols:
                 all_cols.append(k)
-    with open(out / "results.csv", "w", newline="") as f:
+    with open(out / f"{stem}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=all_cols)
         w.writeheader()
         for r in rows:
             w.writerow({k: r.get(k) for k in all_cols})
-    (out / "results.json").write_text(json.dumps(list(rows), indent=1, default=str))
+    (out / f"{stem}.json").write_text(json.dumps(list(rows), indent=1, default=str))
     md = (f"# {title}\n\n" if title else "") + markdown_table(rows, columns)
-    (out / "results.md").write_text(md)
-    return [out / "results.csv", out / "results.json", out / "results.md"]
+    (out / f"{stem}.md").write_text(md)
+    return [out / f"{stem}.csv", out / f"{stem}.json", out / f"{stem}.md"]
 
 
 def bar_charts(rows: Sequence[dict[str, Any]], out: Path, group: str, series: str,
