@@ -37,6 +37,9 @@ class StepReport:
     agent_agent: int = 0
 
 
+NO_CONTACTS = StepReport()  # frozen: one instance serves every contact-free step
+
+
 class Plant(ABC):
     """positions()/velocities() (N, d) of the current state; step(u, kind) advances one period."""
 
@@ -65,6 +68,12 @@ class LinearPlant(Plant):
         self.n, self.dim = model.n_agents, model.dim
         self.noise = velocity_noise
         self.rng = np.random.default_rng([seed, 2])
+        # the per-axis coefficients as Python floats, read once (a step is a few (N, d) ops)
+        A, B = model.A_axis, model.B_axis
+        self._coef = tuple(float(c) for c in (A[0, 0], A[0, 1], B[0, 0], A[1, 0], A[1, 1],
+                                              B[1, 0]))
+        self._dt = float(model.dt)
+        self._first_order = model.dynamics == "single_integrator"
 
     def reset(self, positions: np.ndarray, velocities: np.ndarray) -> None:
         self.p = np.array(positions, float)
@@ -74,21 +83,27 @@ class LinearPlant(Plant):
         return self.p.copy(), self.v.copy()
 
     def step(self, u: np.ndarray, kind: str, k: int) -> StepReport:
-        A, B = self.model.A_axis, self.model.B_axis
-        if self.model.dynamics == "single_integrator" or kind == VELOCITY:
-            self.p = self.p + self.model.dt * u
+        if self._first_order or kind == VELOCITY:
+            self.p = self.p + self._dt * u
             self.v = np.array(u, float)
         else:
+            a00, a01, b0, a10, a11, b1 = self._coef
             p, v = self.p, self.v
-            self.p = A[0, 0] * p + A[0, 1] * v + B[0, 0] * u
-            self.v = A[1, 0] * p + A[1, 1] * v + B[1, 0] * u
+            p_new = a00 * p
+            p_new += a01 * v
+            p_new += b0 * u
+            v_new = a11 * v
+            if a10:
+                v_new += a10 * p
+            v_new += b1 * u
+            self.p, self.v = p_new, v_new
         if self.noise > 0:
             self.v = self.v + self.rng.uniform(-self.noise, self.noise, size=self.v.shape)
         # one reduction: a sum is finite iff every term is (NaN and inf propagate)
         if not np.isfinite(self.p.sum() + self.v.sum()):
             bad = int(np.argmax(~np.isfinite(self.p).all(1) | ~np.isfinite(self.v).all(1)))
             raise PhysicsError("state became NaN/inf", step=k, agent=bad)
-        return StepReport()
+        return NO_CONTACTS
 
 
 class MujocoPlant(Plant):
