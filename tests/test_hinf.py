@@ -184,7 +184,7 @@ def test_params_are_validated():
         HinfController({"coupling": {"kind": "ring", "wieght": 1}})
     assert exc.value.field == "coupling" and "wieght" in str(exc.value)
     for bad in ({"drift": "wind"}, {"delta": 0.0}, {"rho": -1.0}, {"formation_pairs": "x"},
-                {"index_disturbance": "unit"}):
+                {"index_disturbance": "unit"}, {"cutoff": "soft"}):
         with pytest.raises(ParamError):
             HinfController(bad)
     HinfController({})  # the paper's values are fine
