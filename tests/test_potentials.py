@@ -103,6 +103,18 @@ def _fd_grad(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
     return g
 
 
+def _explicit_sum(x, s, rho, delta, smooth=False):
+    """Eq. (25) term by term (times the taper (1 - (r/delta)^2)^2 when ``smooth``)."""
+    ref = np.zeros_like(x)
+    for i, xi in enumerate(x):
+        for sl in s:
+            r = np.linalg.norm(xi - sl)
+            if r < delta:
+                taper = (1.0 - (r / delta) ** 2) ** 2 if smooth else 1.0
+                ref[i] += rho * taper * (xi - sl) / r**3
+    return ref
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_point_field_is_negative_gradient_and_cut_at_delta(dim):
     rng = np.random.default_rng(dim)
@@ -115,29 +127,25 @@ def test_point_field_is_negative_gradient_and_cut_at_delta(dim):
     w = point_field(x, s, rho, delta)
     np.testing.assert_allclose(w, -_fd_grad(lambda y: point_potential(y, s, rho, delta), x),
                                rtol=1e-6, atol=1e-8)
-    # the explicit sum of eq. (25)
-    ref = np.zeros_like(x)
-    for i, xi in enumerate(x):
-        for sl in s:
-            r = np.linalg.norm(xi - sl)
-            if r < delta:
-                ref[i] += rho * (xi - sl) / r**3
-    np.testing.assert_allclose(w, ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(w, _explicit_sum(x, s, rho, delta), rtol=1e-10, atol=1e-12)
     far = s[0] + np.full(dim, 10.0)
     assert np.all(point_field(far[None], s, rho, delta) == 0.0)
 
 
-def test_chargeset_matches_reference_kernel():
+@pytest.mark.parametrize("cutoff", ["hard", "smooth"])
+def test_chargeset_matches_reference_kernel(cutoff):
     rng = np.random.default_rng(3)
     pts = rng.normal(0.0, 1.0, (500, 3))
     q = rng.uniform(0.0, 1.0, 500)
     x = rng.normal(0.0, 2.0, (7, 3))
     for delta in (0.5, 2.0, 50.0):
-        np.testing.assert_allclose(ChargeSet(pts, q).field(x, delta),
-                                   charge_field(x, pts, q, delta), rtol=1e-9, atol=1e-12)
-    moved = ChargeSet(pts, q).translated(np.array([0.3, -1.0, 2.0]))
+        np.testing.assert_allclose(ChargeSet(pts, q, cutoff=cutoff).field(x, delta),
+                                   charge_field(x, pts, q, delta, cutoff), rtol=1e-9,
+                                   atol=1e-12)
+    moved = ChargeSet(pts, q, cutoff=cutoff).translated(np.array([0.3, -1.0, 2.0]))
     np.testing.assert_allclose(moved.field(x, 2.0),
-                               charge_field(x, pts + [0.3, -1.0, 2.0], q, 2.0), rtol=1e-9)
+                               charge_field(x, pts + [0.3, -1.0, 2.0], q, 2.0, cutoff),
+                               rtol=1e-9)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -154,13 +162,8 @@ def test_smooth_cutoff_is_a_c1_potential_field(dim):
     np.testing.assert_allclose(
         w, -_fd_grad(lambda y: point_potential(y, s, rho, delta, cutoff="smooth"), x),
         rtol=1e-6, atol=1e-8)
-    ref = np.zeros_like(x)  # the explicit tapered sum
-    for i, xi in enumerate(x):
-        for sl in s:
-            r = np.linalg.norm(xi - sl)
-            if r < delta:
-                ref[i] += rho * (1.0 - (r / delta) ** 2) ** 2 * (xi - sl) / r**3
-    np.testing.assert_allclose(w, ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(w, _explicit_sum(x, s, rho, delta, smooth=True), rtol=1e-10,
+                               atol=1e-12)
     # approaching delta from inside: field and potential -> 0 (hard: the field jumps)
     centre = np.zeros((1, dim))
     u = np.zeros(dim)
@@ -179,15 +182,7 @@ def test_smooth_cutoff_is_a_c1_potential_field(dim):
                                point_field(near, centre, rho, delta), rtol=1e-4)
 
 
-def test_chargeset_smooth_matches_reference_kernel():
-    rng = np.random.default_rng(4)
-    pts = rng.normal(0.0, 1.0, (300, 3))
-    q = rng.uniform(0.0, 1.0, 300)
-    x = rng.normal(0.0, 2.0, (6, 3))
-    for delta in (0.5, 2.0, 50.0):
-        np.testing.assert_allclose(ChargeSet(pts, q, cutoff="smooth").field(x, delta),
-                                   charge_field(x, pts, q, delta, cutoff="smooth"),
-                                   rtol=1e-9, atol=1e-12)
+def test_obstacle_field_smooth_is_the_negative_gradient():
     box = _box2d()
     f = ObstacleField([box], 0.5, 1.0, n_points=500, radius=0.1, cutoff="smooth")
     y = np.array([[2.2, 0.4], [0.5, 0.9], [-0.9, -0.2]])
