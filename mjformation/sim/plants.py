@@ -69,11 +69,11 @@ class LinearPlant(Plant):
         self.noise = velocity_noise
         self.rng = np.random.default_rng([seed, 2])
         # the per-axis coefficients as Python floats, read once (a step is a few (N, d) ops)
-        A, B = model.A_axis, model.B_axis
-        self._coef = tuple(float(c) for c in (A[0, 0], A[0, 1], B[0, 0], A[1, 0], A[1, 1],
-                                              B[1, 0]))
         self._dt = float(model.dt)
         self._first_order = model.dynamics == "single_integrator"
+        A, B = model.A_axis, model.B_axis
+        self._coef = () if self._first_order else tuple(
+            float(c) for c in (A[0, 0], A[0, 1], B[0, 0], A[1, 0], A[1, 1], B[1, 0]))
 
     def reset(self, positions: np.ndarray, velocities: np.ndarray) -> None:
         self.p = np.array(positions, float)
