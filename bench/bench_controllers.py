@@ -4,9 +4,11 @@ Cases (targets from the project brief):
   * 5 agents, thesis wave, many obstacles (scenes/wave_many.yaml on the linear plant, 200
     steps, closed loop): MPC h=10 (<= 1 ms), MPC h=1 (<= 0.2 ms), CLF-CBF (<= 0.1 ms),
     LQR (<= 0.01 ms); the time is one whole controller call (linearisation, rows, OSQP update
-    and solve, checks). Each case runs ``REPEATS`` times; printed: the median over repeats of
-    the per-run median wall time per step, its range over repeats, and the same for the
+    and solve, checks). Each case runs ``REPEATS`` times; printed: the median over repeats
+    of the per-run median wall time per step, its range over repeats, and the same for the
     thread CPU time (``time.thread_time``: less sensitive to other processes on a shared VM);
+    for the MPC also the hard solves answered by the exact active-set refinement (OSQP's
+    polishing failed) and by the interior-point backup;
   * the same QPs written in cvxpy: one ``Variable`` z, sparse ``Parameter`` s with our exact
     sparsity pattern for A (equality, one-sided and two-sided rows), our P, ``Parameter`` q
     and bounds; OSQP backend, eps_abs = eps_rel = 1e-5, warm start, polishing off; solved at
@@ -196,8 +198,11 @@ def timed_cases(loop: Loop, cases: list, repeats: int) -> dict:
     runs: dict = {label: [] for label, *_ in cases}
     for _ in range(repeats):
         for label, name, prm, _target in cases:
-            wall, cpu, st, it = loop.run(make_controller(name, prm))
-            runs[label].append((med(wall), med(cpu), st, it))
+            ctrl = make_controller(name, prm)
+            wall, cpu, st, it = loop.run(ctrl)
+            qp = getattr(ctrl, "qp_hard", None)  # MPC: steps refined / sent to the backup
+            extra = (qp.refined, qp.backup_solves) if qp is not None else None
+            runs[label].append((med(wall), med(cpu), st, it, extra))
     out = {}
     for label, rs in runs.items():
         walls = [r[0] for r in rs]
@@ -206,7 +211,8 @@ def timed_cases(loop: Loop, cases: list, repeats: int) -> dict:
         out[label] = {"wall": statistics.median(walls), "wall_lo": min(walls),
                       "wall_hi": max(walls), "cpu": statistics.median(cpus),
                       "bad": sum(s not in ("solved", "analytic") for s in st),
-                      "iters": float(np.median(its)), "iters90": float(np.percentile(its, 90))}
+                      "iters": float(np.median(its)), "iters90": float(np.percentile(its, 90)),
+                      "qp": rs[-1][4]}
     return out
 
 
@@ -239,6 +245,8 @@ def main() -> None:
             out += f"  target {target * 1e3:6.3f} ms (x{r['wall'] / target:5.2f})"
         if name != "lqr":
             out += f"  iters med {r['iters']:.0f} p90 {r['iters90']:.0f}"
+        if r["qp"] is not None:
+            out += f"  refined {r['qp'][0]} backup {r['qp'][1]}"
         print(out + f"  non-solved {r['bad']}")
 
     if cp is None:

@@ -22,7 +22,7 @@ from mjformation.controllers.clf_cbf import (
 )
 from mjformation.controllers.clf_cbf_thesis import ClfCbfThesisController
 from mjformation.controllers.qp_barriers import ObstacleTable, PairPattern, nearest_slots
-from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, row_violation
+from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings, row_violation
 from mjformation.dynamics import double_integrator_axis
 from mjformation.geometry import Box, Sphere
 from mjformation.scenario.load import load_scenario_dict
@@ -316,6 +316,29 @@ def test_every_solved_qp_meets_its_rows():
         assert np.all(az[1:] >= qp.l[1:] - 2e-5) and np.all(az[1:] <= qp.u[1:] + 2e-5)
         assert cmd.info.violation < 2e-5
         p, v = exact_next(m, p, v, cmd.u)
+
+
+def test_active_set_guess_gives_the_osqp_answer():
+    """Stage 0 answered from the previous step's active set (ClfCbfLayout.active_set_solve)
+    gives OSQP's input (1e-10 reference solve) on the same observations, meets every row,
+    and answers most steps of a closed loop (the rest go to OSQP)."""
+    m, p, v, ref, obstacles = scene_2d()
+    ctrl = ClfCbfController({})
+    ctrl.reset(setup_for(m, obstacles, ref))
+    exact = 0
+    for k in range(40):
+        obs = Observation(k, k * m.dt, p, v, ref, tuple(obstacles))
+        cmd = ctrl(obs)
+        qp = build_clf_cbf_qp(m, p, v, ref, obstacles, ctrl.params)
+        tight = OsqpQp(qp.P, qp.q, qp.A, qp.l, qp.u,
+                       osqp_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100000)).solve()
+        np.testing.assert_allclose(cmd.u.ravel(), tight.x[:-1], atol=1e-5)
+        if cmd.info.solver_status == "solved (active set)":
+            exact += 1
+            assert cmd.info.violation <= 1e-6
+            np.testing.assert_allclose(cmd.u.ravel(), tight.x[:-1], atol=1e-7)
+        p, v = exact_next(m, p, v, cmd.u)
+    assert exact >= 20
 
 
 def test_qp_set_up_once_and_updated():

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from mjformation.controllers import make_controller
 from mjformation.controllers.base import ControlSetup, Observation, ParamError
@@ -29,6 +30,7 @@ from mjformation.controllers.qp_barriers import (
     ray_braking,
     segment_closest,
 )
+from mjformation.controllers.qp_osqp import OsqpQp, osqp_settings
 from mjformation.dynamics import double_integrator_axis
 from mjformation.geometry import Box, Sphere, obstacles_from_configs, signed_distances
 from mjformation.scenario.load import load_scenario
@@ -199,6 +201,67 @@ def test_every_hard_qp_meets_its_rows(form):
         p, v = exact_next(m, p, v, cmd.u)
 
 
+@pytest.mark.parametrize("form, terminal", [("sparse", "stage"), ("condensed", "stage"),
+                                            ("sparse", "lqr")])
+def test_refine_returns_the_kkt_point(form, terminal):
+    """MpcProblem.refine from a coarse ADMM iterate (eps 1e-2, no polishing) returns the QP's
+    minimiser: the inputs of a 1e-10 OSQP solve, primal and dual feasibility, complementarity
+    and stationarity P z + q + A'y = 0 (OSQP's sign convention)."""
+    m, obstacles, ref, p, v = obstacle_scene()
+    p = np.array([[0.3, -0.1], [0.25, 0.65]])  # heading for the sphere and each other
+    v = np.array([[1.5, 0.1], [1.4, -0.3]])
+    ctrl = MpcController({"horizon": 6, "formulation": form, "terminal_cost": terminal})
+    ctrl.reset(static_setup(m, ref, obstacles))
+    refined = 0
+    for k in range(25):
+        cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))
+        lay = ctrl.hard
+        qp = lay.matrices(lay.q)
+        coarse = OsqpQp(qp.P, qp.q, qp.A, qp.l, qp.u, osqp_settings(eps_abs=1e-2, eps_rel=1e-2))
+        sol = coarse.solve()
+        out = lay.refine(sol.x, sol.y, qp.q, qp.l, qp.u)
+        if out is not None:
+            z, y, _ = out
+            tight = OsqpQp(qp.P, qp.q, qp.A, qp.l, qp.u,
+                           osqp_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000)).solve()
+            w = slice(lay.nx, lay.nx + lay.nu)
+            np.testing.assert_allclose(z[w], tight.x[w], atol=1e-6)
+            az = qp.A @ z
+            assert np.all(az >= qp.l - 1e-9) and np.all(az <= qp.u + 1e-9)
+            assert np.all(y[az > qp.l + 1e-9] >= -1e-9) and np.all(y[az < qp.u - 1e-9] <= 1e-9)
+            P = qp.P + sp.triu(qp.P, 1).T
+            stat = P @ z + qp.q + qp.A.T @ y
+            assert np.abs(stat).max() <= 1e-6 * max(1.0, np.abs(y).max())
+            refined += bool((np.abs(y[lay.row_o:]) > 1e-6).any())  # safety rows active
+        p, v = exact_next(m, p, v, cmd.u)
+    assert refined >= 5
+
+
+def test_h1_drops_the_implied_one_of_two_parallel_rows():
+    """h = 1 (condensed): a slot's point row b0 n'W >= l_o and look-ahead row
+    (b0 + tau b1) n'W >= l_q are parallel; exactly the tighter one keeps its bound."""
+    m, obstacles, ref, p, v = obstacle_scene()
+    p = np.array([[0.7, 0.0], [0.3, 1.0]])
+    v = np.array([[2.0, 0.0], [1.0, 0.0]])
+    qp, lay, lin = build_mpc_qp(m, p, v, [ref, ref], obstacles, MpcParams(horizon=1))
+    assert isinstance(lay, CondensedMpcProblem)
+    b0, b1 = m.B_axis[:, 0]
+    lo = qp.l[lay.row_o: lay.row_q].reshape(2, -1)
+    lq = qp.l[lay.row_q: lay.row_p].reshape(2, -1)
+    act = lin.obstacle_active[0]
+    assert act.any()
+    assert np.all(np.isfinite(lo[act]) ^ np.isfinite(lq[act]))  # one of the two per slot
+    full = lin.obstacle_offset[0] - np.einsum("ikd,id->ik", lin.obstacle_normal[0],
+                                                p + m.dt * v)
+    lo_full = full / b0  # the point row's bound on n'W, whether kept or not
+    look = lin.obstacle_offset[0] - np.einsum(
+        "ikd,id->ik", lin.obstacle_normal[0], p + m.dt * v + lin.tau[:, None] * v)
+    lq_full = look / (b0 + lin.tau[:, None] * b1)
+    keep_q = np.isfinite(lq) & act
+    assert np.all(lq_full[keep_q] >= lo_full[keep_q] - 1e-12)
+    assert np.all(lo_full[act & ~keep_q] >= lq_full[act & ~keep_q] - 1e-12)
+
+
 def test_relinearisation_pass_runs():
     m, obstacles, ref, p, v = obstacle_scene()
     ctrl = MpcController({"horizon": 6, "relinearize": 1})
@@ -242,8 +305,9 @@ def test_stalled_qp_returns_the_feasible_candidate():
     X, U = ctrl.plan
     qp = ctrl.qp_hard  # cap the set-up problem at one iteration, no backup
     qp.backup = False
-    for st in qp._phase_settings:
+    for st in qp._phase_settings + qp._bare_settings:
         st.max_iter = 1
+    qp._phase = -1  # the phase settings are re-applied at the next solve
     cmd = ctrl(Observation(15, 15 * m.dt, p, v, ref, tuple(obstacles)))
     assert cmd.info.status == "fallback" and "candidate" in cmd.info.message
     np.testing.assert_allclose(cmd.u, U[1])  # the previous plan, shifted by one step

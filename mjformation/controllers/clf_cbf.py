@@ -71,7 +71,14 @@ per-axis CLF algebra on the stacked (2, N d) error with one (6, 2) matrix produc
 obstacle of a kind queried at once (:class:`~mjformation.geometry.queries.ObstacleSet`), the
 K nearest kept by barrier value (no gathering when there are at most K = 8 obstacles), pair
 differences by a signed incidence matrix for up to 24 agents, all written through views of
-preallocated buffers.
+preallocated buffers. Stage 0 is first solved exactly from the previous step's active set
+(``active_set``, :meth:`ClfCbfLayout.active_set_solve`: the KKT system of the few active rows
+with the diagonal P, a pass or two, trusted when primal and dual feasible with the recomputed
+violation <= 1e-6, OSQP's rule for a polished answer); OSQP (then warm-started from that
+answer) runs only when the guess does not settle, and after a miss the guess waits 1, 2, 4,
+.. 16 steps. Measured (wave_many): the guess answers ~80 % of the steps in one pass (~35 us
+against ~90 us for OSQP's update and solve), step 0.145 -> 0.12 ms; the answers equal
+OSQP's polished ones (tested to 1e-7), the closed loop to 8e-5 in position (ADMM steps).
 """
 
 from __future__ import annotations
@@ -82,6 +89,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from mjformation.controllers.base import (
     ACCELERATION,
@@ -101,12 +109,14 @@ from mjformation.controllers.lqr import dlqr
 from mjformation.controllers.qp_barriers import (
     ObstacleTable,
     PairPattern,
+    einsum,
     gather_slots,
     select_slots,
 )
 from mjformation.controllers.qp_osqp import (
     BACKUP_AVAILABLE,
     OsqpQp,
+    QpSolution,
     csc_with_map,
     osqp_settings,
 )
@@ -135,7 +145,9 @@ class ClfCbfParams:
     backup (``backup_solver`` and Clarabel installed), max_iter_alone: without it;
     adaptive_rho_tolerance: OSQP's (2: see docs/controllers-qp.md); static_scaling: equilibrate
     once instead of at every matrix update (:class:`qp_osqp.OsqpQp`); coarse_eps: tolerance of the
-    first, polished ADMM pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`.
+    first, polished ADMM pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`;
+    active_set: solve stage 0 first exactly from the previous step's active set
+    (:meth:`ClfCbfLayout.active_set_solve`), OSQP only when that does not settle.
     """
 
     objective: str = "nominal"
@@ -161,6 +173,7 @@ class ClfCbfParams:
     adaptive_rho_tolerance: float = 2.0
     backup_solver: bool = True
     static_scaling: bool = False
+    active_set: bool = True
 
 
 def check_positive(params: Any, *names: str, allow_zero: bool = False) -> None:
@@ -390,6 +403,10 @@ class ClfCbfLayout:
         Mcl, P = self.M_cl, self.P_axis
         self._clf_map = np.vstack([P, Mcl.T @ P @ Mcl, self.two_Bt @ P @ Mcl, self.K_axis])
         self._pm_vmax = np.array([-self.model.max_velocity, self.model.max_velocity])[:, None]
+        # stage 0's exact active-set solve: P^-1 (diagonal) and the entries in row order
+        self._p_inv = 1.0 / self.stage_P[0].diagonal()
+        order = np.argsort(self.coo_r, kind="stable")
+        self._row_entry, self._row_of, self._col_of = order, self.coo_r[order], self.coo_c[order]
 
     def values(self, p: np.ndarray, v: np.ndarray, ref: RefSample, ref_velocity: np.ndarray,
                ) -> StepValues:
@@ -429,13 +446,13 @@ class ClfCbfLayout:
             slots = select_slots(H, K)
             if slots is not None:
                 H, n = gather_slots(slots, H, n)
-            nv = np.einsum("nkd,nd->nk", n, v)
+            nv = einsum("nkd,nd->nk", n, v)
             lo = self._l_obs
             np.multiply(self._cnv3, nv, out=lo)
             lo -= gam * H
             if self.moving:  # the obstacle moves by dt v_o per step: h_s_free -= s dt n'v_o
                 vo = self.table.velocities if slots is None else self.table.velocities[slots]
-                nvo = np.einsum("nkd,nkd->nk", n, np.broadcast_to(vo, n.shape))
+                nvo = einsum("nkd,nkd->nk", n, np.broadcast_to(vo, n.shape))
                 lo += self._cvo[:, None, None] * nvo
             np.copyto(lo, -INF, where=H > self.range_obstacle)
             np.multiply(self._c12_4, n, out=self._coo_obs)
@@ -447,12 +464,12 @@ class ClfCbfLayout:
             else:
                 dpv = pv[self.pairs.I[:M]] - pv[self.pairs.J[:M]]
             rd, vd = dpv[:, :d], dpv[:, d:]
-            dist = np.sqrt(np.einsum("md,md->m", rd, rd))
+            dist = np.sqrt(einsum("md,md->m", rd, rd))
             n = rd / np.maximum(dist, 1e-12)[:, None]
             if dist.min() <= 1e-12:
                 n[dist <= 1e-12] = np.eye(d)[0]
             H = dist - self.c_pair
-            nv = np.einsum("md,md->m", n, vd)
+            nv = einsum("md,md->m", n, vd)
             lo = self._l_pair
             np.multiply(self._cnv2, nv, out=lo)
             lo -= gam * H
@@ -463,6 +480,60 @@ class ClfCbfLayout:
             np.multiply(u_nom, -2.0, out=q[:nu])
         return StepValues(q=q, Ax=coo[self.perm0], l=lu[0], u=lu[1],
                           u_nom=u_nom.reshape(N, d), clf_scale=nu_s, coo=coo)
+
+    def active_set_solve(self, vals: StepValues, lo: np.ndarray, hi: np.ndarray,
+                         max_passes: int = 3
+                         ) -> tuple[np.ndarray, np.ndarray, float, int] | None:
+        """The stage-0 QP's exact minimiser from a guessed active set, or None.
+
+        With the rows R held at their active bound (lo: at l, hi: at u), C z = b, the KKT
+        conditions of min 1/2 z'Pz + q'z (P diagonal, positive) are z = P^-1 (C' lam - q),
+        C P^-1 C' lam = b + C P^-1 q; lam >= 0 on l-active rows, <= 0 on u-active ones and
+        every other row within its bounds make z the unique minimiser (y = -lam in OSQP's
+        convention). Each pass drops the row with the most wrong-signed multiplier and adds
+        the violated rows. Returns (z, y, violation, passes) with the recomputed violation
+        <= 1e-6 (the rule for a polished OSQP answer), else None. Why: the guess is the
+        previous step's active set (a few rows, rarely changing), and one pass (~30 us) costs
+        a third of OSQP's update and solve; OSQP answers whenever the guess does not settle.
+        """
+        l, u, coo, m = vals.l, vals.u, vals.coo, self.m0
+        assert coo is not None
+        lo, hi = lo.copy(), hi.copy()
+        pinv_q = self._p_inv * vals.q
+        pos = np.empty(m, np.intp)
+        for passes in range(1, max_passes + 1):
+            act = lo | hi
+            R = np.flatnonzero(act)
+            k = len(R)
+            pos[R] = np.arange(k)
+            sel = act[self._row_of]
+            C = np.zeros((k, self.n0))
+            C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
+            side = hi[R]
+            CP = C * self._p_inv
+            rhs = np.where(side, u[R], l[R]) + C @ pinv_q
+            lam, info = _dgesv(CP @ C.T, rhs)[2:] if k else (rhs, 0)
+            if info != 0 or not np.all(np.isfinite(lam)):
+                return None  # dependent active rows
+            z = lam @ CP - pinv_q
+            az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
+            slam = np.where(side, -lam, lam)
+            wrong = slam < -1e-9 * max(1.0, float(np.abs(lam).max(initial=0.0)))
+            vlo = ~act & (az < l - 1e-9)
+            vhi = ~act & (az > u + 1e-9)
+            if not (wrong.any() or vlo.any() or vhi.any()):
+                violation = float(np.maximum(l - az, az - u).max(initial=0.0))
+                if not violation <= 1e-6:
+                    return None
+                y = np.zeros(m)
+                y[R] = -lam
+                return z, y, violation, passes
+            if wrong.any():
+                worst = R[np.argmin(slam)]
+                lo[worst] = hi[worst] = False
+            lo |= vlo
+            hi |= vhi
+        return None
 
     def matrices(self, vals: StepValues, stage: int = 0) -> QpMatrices:
         """The full sparse QP of ``stage`` for these values (for tests and the bench)."""
@@ -551,6 +622,9 @@ class ClfCbfController(Controller):
     def _build(self, pairs: PairPattern) -> None:
         self.layout = ClfCbfLayout(self.model, self.params, self.table, pairs)
         self.qps = [None, None, None]
+        self._active: tuple[np.ndarray, np.ndarray] | None = None  # stage 0's (lo, hi)
+        self._wait = self._backoff = 0  # steps until the guess is tried again, after misses
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # its (z, y): OSQP's start
         prm = self.params
         cap = prm.max_iter if (prm.backup_solver and BACKUP_AVAILABLE) else prm.max_iter_alone
         self.settings = osqp_settings(eps_abs=self.params.eps, eps_rel=self.params.eps,
@@ -598,6 +672,22 @@ class ClfCbfController(Controller):
         vals = lay.values(p, v, obs.reference, self._ref_velocity(obs.reference))
         iters, solve_time = 0, 0.0
         statuses = []
+        # after a failed guess the next tries wait 1, 2, 4, .. 16 steps (a deadlock changes the
+        # active set every step: there a failed try only adds ~0.1 ms to OSQP's time)
+        self._wait -= 1
+        if self._active is not None and self.params.active_set and self._wait <= 0:
+            t0 = time.perf_counter()
+            exact = lay.active_set_solve(vals, *self._active)
+            solve_time = time.perf_counter() - t0
+            self._backoff = 0 if exact is not None else min(max(2 * self._backoff, 1), 16)
+            self._wait = self._backoff + 1 if self._backoff else 0
+            if exact is not None:
+                z, y, violation, passes = exact
+                self._remember(z, y)
+                sol = QpSolution(x=z, y=y, status="solved (active set)", status_val=0,  # no OSQP
+                                 iterations=passes, solve_time=solve_time, trusted=True,
+                                 violation=violation, infeasible=False, polished=True)
+                return self._command(vals, sol, 0, passes, solve_time, [sol.status])
         for stage in (0, 1, 2):
             if stage == 1 and lay.M == 0:
                 continue
@@ -605,13 +695,28 @@ class ClfCbfController(Controller):
                 continue
             t0 = time.perf_counter()
             qp = self._qp(stage, vals)
-            sol = qp.solve()
+            # OSQP's own warm start is stale after active-set steps: start from their answer
+            sol = qp.solve(*(self._last if stage == 0 and self._last is not None
+                             else (None, None)))
             solve_time += time.perf_counter() - t0
             iters += sol.iterations
             statuses.append(sol.status)
             if sol.trusted:
+                # a guess only from an exact (polished) answer: ADMM's multipliers at 1e-5
+                # mark too many rows active
+                self._active = self._last = None
+                if stage == 0 and sol.polished:
+                    self._remember(sol.x, sol.y)
+                    self._last = None  # OSQP's iterate is current
                 return self._command(vals, sol, stage, iters, solve_time, statuses)
+        self._active = self._last = None
         return self._fallback(vals, p, v, iters, solve_time, statuses)
+
+    def _remember(self, z: np.ndarray, y: np.ndarray) -> None:
+        """The next step's guess: the rows active at this stage-0 answer (by the sign of its
+        multipliers), and the answer as OSQP's warm start should the guess fail."""
+        self._active = (y < -1e-9, y > 1e-9)
+        self._last = (z, y)
 
     def _ref_velocity(self, ref: RefSample) -> np.ndarray:
         return ref.velocities

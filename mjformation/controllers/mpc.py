@@ -77,7 +77,18 @@ re-linearised and solved once more if it enters one.
 
 OSQP (see :mod:`qp_osqp`): two-phase, capped at ``max_iter`` (150) iterations per phase with
 the interior-point backup for stalls, warm-started from the candidate (error coordinates) and
-the shifted multipliers; settings in :class:`MpcParams`. SolveInfo.violation: the worst
+the shifted multipliers; settings in :class:`MpcParams`. When the coarse phase's polishing
+fails, the hard QP is first solved exactly by :meth:`MpcProblem.refine` (an active-set
+iteration on the inputs, the states eliminated through the dynamics rows, from OSQP's
+iterate; its KKT point is checked, then trusted by the same rule as a polished answer). Why:
+the braking plans slide along the obstacles, so many point rows are active or nearly active
+(slack ~1e-3) with alternating multipliers, and at the terminal step both ends of the
+braking segment touch the plane; the coarse iterate cannot tell them apart, OSQP's polishing
+then guesses a wrong active set, and ADMM needed > 150 iterations plus the backup on 75 of
+the 200 wave_many steps (h = 10; now 2-7). For h = 1 (condensed) a slot's point and
+look-ahead rows are parallel rows on the one input, so the looser of the two gets l = -inf
+(:meth:`CondensedMpcProblem._drop_implied_rows`, the same feasible set): two parallel active
+rows made the KKT system singular. SolveInfo.violation: the worst
 violation of the QP's rows by the returned solution, recomputed from the matrices (the trust
 rule's check). The derivation of tau, the recursive-feasibility argument and the measurements
 are in docs/controllers-qp.md.
@@ -91,6 +102,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from mjformation.controllers.base import (
     ACCELERATION,
@@ -112,6 +124,7 @@ from mjformation.controllers.qp_barriers import (
     Braking,
     ObstacleTable,
     PairPattern,
+    einsum,
     gather_slots,
     segment_closest,
     select_slots,
@@ -147,11 +160,13 @@ class MpcParams:
     eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap per phase when the interior-point
     backup is available (``backup_solver`` and Clarabel installed), max_iter_alone: the cap
     without it (a stall then goes to the fallback ladder, so OSQP gets longer); rho,
-    adaptive_rho: OSQP's
-    initial ADMM step and its adaptation; coarse_eps: tolerance of a first, polished ADMM
-    pass (0: a single pass at eps), see :class:`qp_osqp.OsqpQp`; scaling: OSQP's Ruiz
-    equilibration passes (0: off; it is redone at every matrix update, 25 us per step, and
-    the error-coordinate QP with unit normals is well scaled already); check_termination:
+    adaptive_rho: OSQP's initial ADMM step and its adaptation; coarse_eps: tolerance of a
+    first, polished ADMM pass, followed by the exact refinement when OSQP's polishing fails
+    (0: a single pass at eps), see :class:`qp_osqp.OsqpQp` and :meth:`MpcProblem.refine`
+    (1e-2: the pass only has to find the active set; 1e-3 cost 0.2 ms more per step on
+    wave_many, same answers); scaling: OSQP's Ruiz equilibration passes (0: off; they are
+    redone at every matrix update; 3: measured 0.1 ms per step less than OSQP's 10 at
+    h = 10, iterations unchanged; 0-1 need more iterations); check_termination:
     OSQP's termination-check interval [iterations]; adaptive_rho_tolerance: OSQP's (2);
     dual_warm_start: start OSQP's multipliers from the previous ones shifted like the plan;
     formulation: ``sparse``, ``condensed`` or ``auto`` (condensed for h <= 3);
@@ -182,9 +197,9 @@ class MpcParams:
     max_iter_alone: int = 4000
     rho: float = 0.1
     adaptive_rho: bool = True
-    coarse_eps: float = 1e-3
+    coarse_eps: float = 1e-2
     adaptive_rho_tolerance: float = 2.0
-    scaling: int = 10
+    scaling: int = 3
     check_termination: int = 5
     dual_warm_start: bool = True
     formulation: str = "auto"
@@ -201,7 +216,8 @@ class Linearisation:
     obstacle: n (h, N, K, d), b (h, N, K), active (h, N, K), slot (h, N, K) obstacle index
     (step h: the segment plane, also used by the terminal look-ahead rows);
     pair: n (h, M, d), active (h, M) (step h: the segment-segment normal);
-    p_bar (h, N, d): the linearisation points (the candidate's positions); tau (N,) [s].
+    p_bar (h, N, d): the linearisation points (the candidate's positions); tau (N,) [s];
+    identity_slots: slot k holds obstacle k or nothing (at most K obstacles, no gathering).
     """
 
     obstacle_normal: np.ndarray | None
@@ -212,6 +228,7 @@ class Linearisation:
     pair_active: np.ndarray | None
     p_bar: np.ndarray
     tau: np.ndarray
+    identity_slots: bool = False
 
 
 def _shift_rows(src: np.ndarray, dst: np.ndarray) -> None:
@@ -278,6 +295,8 @@ class MpcProblem:
         self.hp = h - 1 if T else h  # steps with pair point rows
         self.nz = self.nx + self.nu + self.n_m + self.n_s
         (self.a00, self.a01), (self.a10, self.a11) = model.A_axis
+        if self.a00 != 1.0 or self.a10 != 0.0:  # the value fills drop these terms
+            raise ValueError("mpc needs p+ = p + a01 v + b0 u, v+ = a11 v + b1 u")
         self.b0, self.b1 = model.B_axis[:, 0]
         self.wp, self.wv, self.wu = (params.position_weight, params.velocity_weight,
                                      params.input_weight)
@@ -293,6 +312,7 @@ class MpcProblem:
         self._vb_decay = self.a11 ** self._vb_j
         self._vb_drop = self._vb_j * self.b1 * model.max_input
         self.P_term = None
+        self._Hch_inv: np.ndarray | None = None  # :meth:`refine`'s constants, at first use
         if params.terminal_cost == "lqr":
             _, self.P_term = dlqr(model.A_axis, model.B_axis, np.diag([self.wp, self.wv]),
                                   np.array([[self.wu]]))
@@ -410,8 +430,7 @@ class MpcProblem:
         self.vals_pn = self.coo[self.v_pn].reshape(hp, M, 2, d) if M else None
         self.vals_pt = self.coo[self.v_pt].reshape(4, M, 2, d) if self.n_t else None
         # terminal pair rows: side sign and look-ahead switch per k
-        self.t_sign = np.array([1.0, 1.0, -1.0, -1.0])
-        self.t_look = np.array([0.0, 1.0, 0.0, 1.0])
+        self._terminal_tables()
         # bounds
         self.l = np.zeros(self.m)
         self.u = np.zeros(self.m)
@@ -430,6 +449,18 @@ class MpcProblem:
         self.R = np.zeros((h + 1, N, n))
         self.a = np.zeros((h, N, d))
         self.tau = np.zeros(N)
+
+    def _terminal_tables(self) -> None:
+        """Per terminal pair row (k, m): side sign (+ for I, - for J), look-ahead switch a_k
+        (0 at p_h, 1 at p_h + tau v_h) and its agent, as (4,) and (4, M) tables; and the
+        slot table (h N, K) slot k = obstacle k (at most K obstacles: no gathering)."""
+        self.slot_all = np.broadcast_to(np.arange(self.K), (self.h * self.N, self.K))
+        self.t_sign = np.array([1.0, 1.0, -1.0, -1.0])
+        self.t_look = np.array([0.0, 1.0, 0.0, 1.0])
+        self.t_sign4, self.t_look4 = self.t_sign[:, None], self.t_look[:, None]
+        I, J = self.pairs.I[: self.M], self.pairs.J[: self.M]
+        self.t_agent = np.stack([I, I, J, J])
+        self.pair_ij = np.stack([I, J])  # (2, M)
 
     def _cost(self) -> None:
         N, d, h, n = self.N, self.d, self.h, self.n
@@ -472,12 +503,11 @@ class MpcProblem:
             A[:] = 0.0
         else:
             A[:] = a
-        #   E_{j+1} - A E_j - B W_j = A R_j + B a_j - R_{j+1}
+        #   E_{j+1} - A E_j - B W_j = A R_j + B a_j - R_{j+1}  (a00 = 1, a10 = 0)
         dyn = self.l_dyn
-        dyn[1:, :, :d] = (self.a00 * R[1:-1, :, :d] + self.a01 * R[1:-1, :, d:]
-                          + self.b0 * A[1:] - R[2:, :, :d])
-        dyn[1:, :, d:] = (self.a10 * R[1:-1, :, :d] + self.a11 * R[1:-1, :, d:]
-                          + self.b1 * A[1:] - R[2:, :, d:])
+        dyn[1:, :, :d] = (R[1:-1, :, :d] + self.a01 * R[1:-1, :, d:] + self.b0 * A[1:]
+                          - R[2:, :, :d])
+        dyn[1:, :, d:] = self.a11 * R[1:-1, :, d:] + self.b1 * A[1:] - R[2:, :, d:]
         self.u_dyn[1:] = dyn[1:]
         umax = self.model.max_input
         np.subtract(-umax, A, out=self.l_ub)
@@ -488,21 +518,22 @@ class MpcProblem:
             return q
         return self.q
 
-    def set_state(self, p: np.ndarray, v: np.ndarray, vb: np.ndarray | None = None) -> None:
+    def set_state(self, p: np.ndarray, v: np.ndarray, vb: np.ndarray | None = None,
+                  tau: np.ndarray | None = None) -> None:
         """The rows that depend on x(k): step-0 dynamics (A x + B a_0 - R_1), the velocity
-        bounds vbar_j (``vb`` (h, N, d) if already computed) and the look-ahead tau_i (call
-        after :meth:`set_reference`)."""
+        bounds vbar_j (``vb`` (h, N, d)) and the look-ahead tau_i (N,) (both computed here
+        unless given; call after :meth:`set_reference`)."""
         d, h = self.d, self.h
         R, A = self.R, self.a
         dyn = self.l_dyn
-        dyn[0, :, :d] = self.a00 * p + self.a01 * v + self.b0 * A[0] - R[1, :, :d]
-        dyn[0, :, d:] = self.a10 * p + self.a11 * v + self.b1 * A[0] - R[1, :, d:]
+        dyn[0, :, :d] = p + self.a01 * v + self.b0 * A[0] - R[1, :, :d]
+        dyn[0, :, d:] = self.a11 * v + self.b1 * A[0] - R[1, :, d:]
         self.u_dyn[0] = dyn[0]
         vb = self.velocity_bounds(v) if vb is None else vb
         rv = R[1:, :, d:]
         np.subtract(vb, rv, out=self.u_vb)
         np.subtract(-vb, rv, out=self.l_vb)
-        self.tau = self.braking.lookahead(vb[h - 1].max(axis=1))
+        self.tau = self.braking.lookahead(vb[h - 1].max(axis=1)) if tau is None else tau
 
     def velocity_bounds(self, v: np.ndarray) -> np.ndarray:
         """vbar (h, N, d) = max(v_max, a11^j |v| - j b1 u_max), j = 1..h: never below the
@@ -520,14 +551,14 @@ class MpcProblem:
         if K:
             n, b, act = lin.obstacle_normal, lin.obstacle_offset, lin.obstacle_active
             self.vals_on[...] = n
-            self.l_o[...] = np.where(act, b - np.einsum("jikd,jid->jik", n, rp), -INF)
+            self.l_o[...] = np.where(act, b - einsum("jikd,jid->jik", n, rp), -INF)
             if self.n_q:
                 tau = lin.tau
                 nh = n[h - 1]
                 self.vals_oq[:, :, 0] = nh
                 self.vals_oq[:, :, 1] = tau[:, None, None] * nh
                 rq = rp[h - 1] + tau[:, None] * self.R[h, :, d:]
-                self.l_q[...] = np.where(act[h - 1], b[h - 1] - np.einsum("ikd,id->ik", nh, rq),
+                self.l_q[...] = np.where(act[h - 1], b[h - 1] - einsum("ikd,id->ik", nh, rq),
                                          -INF)
         if M:
             n, act = lin.pair_normal, lin.pair_active
@@ -536,7 +567,7 @@ class MpcProblem:
             self.vals_pn[:, :, 0] = n[:hp]
             self.vals_pn[:, :, 1] = -n[:hp]
             rd = rp[:hp, I] - rp[:hp, J]
-            self.l_p[...] = np.where(act[:hp], self.c_pair - np.einsum("jmd,jmd->jm", n[:hp],
+            self.l_p[...] = np.where(act[:hp], self.c_pair - einsum("jmd,jmd->jm", n[:hp],
                                                                        rd), -INF)
             if self.n_t:
                 self._terminal_pairs(lin, self.R[h, :, :d], self.R[h, :, d:])
@@ -547,37 +578,32 @@ class MpcProblem:
         M, h = self.M, self.h
         I, J = self.pairs.I[:M], self.pairs.J[:M]
         nh, act = lin.pair_normal[h - 1], lin.pair_active[h - 1]
-        tau = lin.tau
-        ta = self.t_look[:, None] * np.where(np.arange(4)[:, None] < 2, tau[I], tau[J])
-        side = self.t_sign[:, None, None] * nh  # (4, M, d)
-        self._write_terminal_pair_values(side, ta)
+        ta = self.t_look4 * lin.tau[self.t_agent]  # (4, M): a_k tau of the row's agent
+        self._write_terminal_pair_values(nh, ta)
         # l = c/2 - n'(x_I - x_J)/2 - sign a tau n'x_v(agent) (the mu shift s_m included)
-        half = 0.5 * np.einsum("md,md->m", nh, xp[I] - xp[J])
-        nv = np.stack([np.einsum("md,md->m", nh, xv[I])] * 2
-                      + [np.einsum("md,md->m", nh, xv[J])] * 2)
-        lt = 0.5 * self.c_pair - half - self.t_sign[:, None] * ta * nv
+        half = 0.5 * einsum("md,md->m", nh, xp[I] - xp[J])
+        nv = einsum("kmd,md->km", xv[self.t_agent], nh)
+        lt = 0.5 * self.c_pair - half - self.t_sign4 * ta * nv
         np.copyto(self.l_t, lt)
         np.copyto(self.l_t, -INF, where=~act[None, :])
 
-    def _write_terminal_pair_values(self, side: np.ndarray, ta: np.ndarray) -> None:
+    def _write_terminal_pair_values(self, nh: np.ndarray, ta: np.ndarray) -> None:
+        """The entries of the terminal pair rows: sign_k n on p_h, sign_k a_k tau n on v_h."""
         vt = self.vals_pt
+        side = self.t_sign[:, None, None] * nh  # (4, M, d)
         vt[:, :, 0] = side
         vt[:, :, 1] = ta[:, :, None] * side
 
     def mu_start(self, X: np.ndarray, lin: Linearisation, xp: np.ndarray) -> np.ndarray:
         """mu (M,) placing each terminal pair plane midway between the look-ahead segments
         of the plan X (h, N, 2d) (shifted by the states xp (N, d) the rows use)."""
-        M, h, d = self.M, self.h, self.d
-        I, J = self.pairs.I[:M], self.pairs.J[:M]
+        h, d, ij = self.h, self.d, self.pair_ij
         nh = lin.pair_normal[h - 1]
-        p, v = X[h - 1, :, :d], X[h - 1, :, d:]
-        a = np.einsum("md,md->m", nh, p[I])
-        b = np.einsum("md,md->m", nh, p[J])
-        da = np.einsum("md,md->m", nh, v[I]) * lin.tau[I]
-        db = np.einsum("md,md->m", nh, v[J]) * lin.tau[J]
-        lo_i = a + np.minimum(da, 0.0)
-        hi_j = b + np.maximum(db, 0.0)
-        return 0.5 * (lo_i + hi_j) - 0.5 * np.einsum("md,md->m", nh, xp[I] + xp[J])
+        xh = X[h - 1].reshape(self.N, 2, d)[ij]  # (2, M, 2, d): [I, J] x [p, v]
+        w = einsum("smcd,md->smc", xh, nh)  # n'p, n'v of I and J
+        lo_i = w[0, :, 0] + np.minimum(w[0, :, 1] * lin.tau[ij[0]], 0.0)
+        hi_j = w[1, :, 0] + np.maximum(w[1, :, 1] * lin.tau[ij[1]], 0.0)
+        return 0.5 * (lo_i + hi_j) - 0.5 * einsum("md,md->m", nh, xp[ij[0]] + xp[ij[1]])
 
     def shift_duals(self, y: np.ndarray, old: Linearisation, new: Linearisation) -> np.ndarray:
         """A dual warm start (m,) for this step from the multipliers y of the previous step's
@@ -594,7 +620,7 @@ class MpcProblem:
 
     def _shift_safety_duals(self, y: np.ndarray, old: Linearisation, new: Linearisation,
                             out: np.ndarray) -> None:
-        h, N, K, M = self.h, self.N, self.K, self.M
+        h, N, K = self.h, self.N, self.K
         if K:
             src = y[self.row_o: self.row_q].reshape(h, N, K)
             dst = out[self.row_o: self.row_q].reshape(h, N, K)
@@ -602,14 +628,26 @@ class MpcProblem:
             # step j <- step j + 1 (j < h), the terminal step h <- the terminal step
             from_o = np.concatenate([so[1:], so[-1:]])
             from_y = np.concatenate([src[1:], src[-1:]])
+            srcq = y[self.row_q: self.row_p].reshape(N, K) if self.n_q else None
+            if old.identity_slots and new.identity_slots:
+                # slot k is obstacle k: a row keeps its multiplier when active in both steps
+                np.copyto(dst, np.where((sn >= 0) & (from_o >= 0), from_y, 0.0))
+                if srcq is not None:
+                    out[self.row_q: self.row_p] = np.where(
+                        (sn[-1] >= 0) & (so[-1] >= 0), srcq, 0.0).ravel()
+                self._shift_pair_duals(y, out)
+                return
             eq = (sn[..., :, None] == from_o[..., None, :]) & (sn[..., :, None] >= 0)
             pick = np.take_along_axis(from_y, eq.argmax(-1), -1)
             dst[...] = np.where(eq.any(-1), pick, 0.0)
-            if self.n_q:
-                srcq = y[self.row_q: self.row_p].reshape(N, K)
+            if srcq is not None:
                 eqq = (sn[-1][..., :, None] == so[-1][..., None, :]) & (sn[-1][..., :, None] >= 0)
                 out[self.row_q: self.row_p] = np.where(
                     eqq.any(-1), np.take_along_axis(srcq, eqq.argmax(-1), -1), 0.0).ravel()
+        self._shift_pair_duals(y, out)
+
+    def _shift_pair_duals(self, y: np.ndarray, out: np.ndarray) -> None:
+        M = self.M
         if M and self.hp:
             _shift_rows(y[self.row_p: self.row_t].reshape(self.hp, M),
                         out[self.row_p: self.row_t].reshape(self.hp, M))
@@ -660,6 +698,218 @@ class MpcProblem:
     def hard_violation(self, z: np.ndarray) -> float:
         """Worst violation of the hard rows (dynamics, input, velocity) by z."""
         return float(self.row_violations(z)[: self.m_hard].max(initial=0.0))
+
+    # ------------------------------------------------------------------ refinement
+    def _to_channels(self, e: np.ndarray) -> np.ndarray:
+        """State-ordered (nx,) -> (2h, N d): row (j, p / v), column (agent i, axis k)."""
+        N, d, h = self.N, self.d, self.h
+        return e.reshape(h, N, 2, d).transpose(0, 2, 1, 3).reshape(2 * h, N * d)
+
+    def _from_channels(self, c: np.ndarray) -> np.ndarray:
+        N, d, h = self.N, self.d, self.h
+        return c.reshape(h, 2, N, d).transpose(0, 2, 1, 3).reshape(-1)
+
+    def _reduction(self) -> None:
+        """Constant parts of :meth:`refine`. Every (agent, axis) channel is the same chain
+        e_j = A e_{j-1} + B w_{j-1} + c_j, so per channel (2h states, h inputs) the dynamics
+        rows M_E e + M_W w = c give e = G w + Phi c, Phi = M_E^-1, G = -Phi M_W (the condensed
+        form has no states), the reduced Hessian H_ch = [G; I]' P_ch [G; I] of one channel's
+        inputs (P_ch: the cost of one channel; the same for all) and its inverse; Z (nx, nu),
+        the dense map W -> E, for the few state columns a row touches; the rows' entries in
+        row order; the plane offsets' entries as (M, 4) tables (mu_m sits in the 4 terminal
+        rows of pair m)."""
+        nx, nu, nm, h, N, d = self.nx, self.nu, self.n_m, self.h, self.N, self.d
+        Pf = sp.coo_matrix(self.P + sp.triu(self.P, 1).T)
+        self._P_coo = (Pf.row.astype(np.intp), Pf.col.astype(np.intp), Pf.data)
+        Pd = Pf.tocsr()
+        iw = nx + np.arange(h) * N * d  # channel 0's inputs
+        if nx:
+            A = np.array(self.model.A_axis, float)
+            B = np.array(self.model.B_axis, float)[:, 0]
+            ME = np.eye(2 * h)
+            MW = np.zeros((2 * h, h))
+            for j in range(h):
+                MW[2 * j: 2 * j + 2, j] = -B
+                if j:
+                    ME[2 * j: 2 * j + 2, 2 * j - 2: 2 * j] = -A
+            self._Phi = np.linalg.inv(ME)
+            self._G = -self._Phi @ MW  # (2h, h)
+            ie = np.ravel([[self.xi(j, 0, 0), self.xi(j, 0, d)] for j in range(1, h + 1)])
+            idx = np.concatenate([ie, iw])
+            GI = np.vstack([self._G, np.eye(h)])
+            Hch = GI.T @ Pd[idx][:, idx].toarray() @ GI
+            Z = np.zeros((h, N, 2, d, h, N, d))
+            for i in range(N):
+                for k in range(d):
+                    Z[:, i, :, k, :, i, k] = self._G.reshape(h, 2, h)
+            self._Z = Z.reshape(nx, nu)
+        else:
+            Hch = Pd[iw][:, iw].toarray()
+        self._Hch_inv = np.linalg.inv(Hch)
+        order = np.argsort(self.coo_r, kind="stable")
+        self._row_entry, self._row_of, self._col_of = order, self.coo_r[order], self.coo_c[order]
+        w1 = nx + nu
+        mu = np.flatnonzero((self.coo_c >= w1) & (self.coo_c < w1 + nm))
+        # by column, then coefficient: (M, 4) = the two rows mu <= .. (-1), the two mu >= ..
+        mu = mu[np.lexsort((self.coo[mu], self.coo_c[mu]))].reshape(nm, 4)
+        self._mu_rows, self._mu_coef = self.coo_r[mu], self.coo[mu]
+        assert np.all(self._mu_coef == [-1.0, -1.0, 1.0, 1.0])
+        self._ineq = np.arange(self.m) >= nx
+
+    def _hinv(self, w: np.ndarray) -> np.ndarray:
+        """H^-1 applied to input-ordered rows w (..., nu) (channel by channel)."""
+        sh = w.shape
+        t = w.reshape(-1, self.h, self.N * self.d)
+        return np.matmul(self._Hch_inv, t).reshape(sh)
+
+    def refine(self, x: np.ndarray, y: np.ndarray, q: np.ndarray, l: np.ndarray,
+               u: np.ndarray, max_passes: int = 6
+               ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """The exact minimiser (z, y) of the hard QP with data (q, l, u) and this step's
+        values, by a primal-dual active-set iteration from OSQP's iterate (x, y), or None;
+        the flag: the start guess was already the optimal active set.
+
+        With the states eliminated (E = Z W + F, :meth:`_reduction`) and the active rows
+        held at their active bound, C_W W + C_mu mu = b (b = l or u; C_W = C_E Z + C_W and
+        b -= C_E F), the KKT conditions of min 1/2 W'HW + g'W (g = [Z; I]'(P z_F + q),
+        z_F = [F, 0, 0]) are W = H^-1 (C_W' lam - g) and
+
+            [[C_W H^-1 C_W', C_mu], [C_mu', 0]] [lam; mu] = [b + C_W H^-1 g; g_mu]
+
+        (mu only where an active row holds it; a free mu goes midway into its interval: it
+        has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start:
+        OSQP's own guess (l-active where A z - l < -y, u-active where u - A z < y). Each pass
+        drops the row whose multiplier has the most wrong sign and adds the violated ones; it
+        ends when neither exists (primal and dual feasible, complementary), or gives up after
+        ``max_passes`` or on a (nearly) dependent active set (e.g. an agent wedged between two
+        obstacles: more active rows than inputs). The answer is checked once more in the full
+        space: the stationarity P z + q + A'y = 0 (dynamics multipliers recovered from the
+        state columns) to 1e-7 relative; the caller's trust rule then recomputes the rows'
+        violation. Why: when OSQP's polishing fails, ADMM needs hundreds of iterations to
+        tell a nearly active row (slack ~1e-3: a low-authority step-1 row, or the point row of
+        step h beside the active look-ahead row, the two ends of the braking segment) from an
+        active one, or to settle multipliers that alternate along a chain of active point
+        rows; a few exact passes do it (median 2, ~0.25 ms for h = 10 on wave_many).
+        """
+        if self._Hch_inv is None:
+            self._reduction()
+        nx, nu, nm, m = self.nx, self.nu, self.n_m, self.m
+        w0, w1 = nx, nx + nu
+        coo = self.coo
+        ineq = self._ineq
+        az = np.bincount(self.coo_r, weights=coo * x[self.coo_c], minlength=m)
+        lo = ineq & (az - l < -y)
+        hi = ineq & (u - az < y)
+        zf = np.zeros(self.nz)
+        pr, pc, pv = self._P_coo
+        if nx:
+            zf[:nx] = self._from_channels(self._Phi @ self._to_channels(l[:nx]))  # F
+        g = np.bincount(pr, weights=pv * zf[pc], minlength=self.nz) + q
+        gw = g[w0:w1].copy()
+        if nx:
+            gw += (self._G.T @ self._to_channels(g[:nx])).ravel()
+        hg = self._hinv(gw)
+        big = 1e6 * max(1.0, float(np.abs(g).max()))
+        pos = np.empty(m, np.intp)
+        # offsets whose rows have bounds (the pair in range: all four rows); the others stay 0
+        bounded = np.isfinite(l[self._mu_rows[:, 0]])
+        held = np.zeros(nm, bool)
+        first = True  # the start guess is the optimal active set
+        for _ in range(max_passes):
+            act = lo | hi
+            R = np.flatnonzero(act)
+            k = len(R)
+            pos[R] = np.arange(k)
+            sel = act[self._row_of]
+            C = np.zeros((k, self.nz))
+            C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
+            side = hi[R]
+            b = np.where(side, u[R], l[R])
+            CW = C[:, w0:w1]
+            if nx:
+                ce = np.flatnonzero(C[:, :nx].any(axis=0))  # the few states the rows touch
+                Ce = C[:, ce]
+                CW = CW + Ce @ self._Z[ce]
+                b = b - Ce @ zf[ce]
+            Cm = C[:, w1: w1 + nm]
+            used = np.flatnonzero(Cm.any(axis=0))
+            X = self._hinv(CW)  # (k, nu): rows of (H^-1 C_W')'
+            ku = len(used)
+            if ku:
+                K = np.zeros((k + ku, k + ku))
+                K[:k, :k] = CW @ X.T
+                K[:k, k:] = Cm[:, used]
+                K[k:, :k] = K[:k, k:].T
+                rhs = np.concatenate([b + CW @ hg, g[w1 + used]])
+            else:
+                K, rhs = CW @ X.T, b + CW @ hg
+            # LAPACK's LU directly: a third of np.linalg.solve's overhead
+            sol, info = _dgesv(K, rhs)[2:] if k + ku else (rhs, 0)
+            if info != 0 or not np.abs(sol).max(initial=0.0) <= big:
+                # a (nearly) dependent active set (e.g. an agent wedged between obstacles:
+                # more active rows than inputs): left to ADMM and the interior-point backup
+                return None
+            lam = sol[:k]
+            z = zf.copy()
+            W = lam @ X - hg
+            z[w0:w1] = W
+            if nx:
+                z[:nx] += self._from_channels(self._G @ W.reshape(self.h, -1))
+            z[w1 + used] = sol[k:]  # a free mu stays 0 here
+            az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
+            held[:] = False
+            held[used] = True
+            free = np.flatnonzero(bounded & ~held)
+            if len(free):
+                self._place_free_mu(z, az, l, free)
+            slam = np.where(side, -lam, lam)  # >= 0 at the optimum (u-active rows: lam <= 0)
+            wrong = slam < -1e-9 * max(1.0, float(np.abs(lam).max(initial=0.0)))
+            free_rows = ineq & ~act
+            vlo = free_rows & (az < l - 1e-9)
+            vhi = free_rows & (az > u + 1e-9)
+            if not (wrong.any() or vlo.any() or vhi.any()):
+                out = self._refined_duals(z, q, R, lam)
+                return None if out is None else (*out, first)
+            first = False
+            if wrong.any():
+                worst = R[np.argmin(slam)]
+                lo[worst] = hi[worst] = False
+            lo |= vlo
+            hi |= vhi
+        return None
+
+    def _place_free_mu(self, z: np.ndarray, az: np.ndarray, l: np.ndarray, free: np.ndarray
+                       ) -> None:
+        """The plane offsets mu ``free`` (held by no active row, zero in z; az = A z; their
+        pairs in range, so all four rows bounded) go midway into the interval their rows
+        allow: -mu >= l - row(mu = 0) for the I side, mu >= l - row(mu = 0) for J; az
+        follows."""
+        rows = self._mu_rows[free]  # (F, 4)
+        bound = l[rows] - az[rows]
+        mid = 0.5 * (np.maximum(bound[:, 2], bound[:, 3]) - np.maximum(bound[:, 0], bound[:, 1]))
+        z[self.nx + self.nu + free] = mid
+        az[rows] += self._mu_coef[free] * mid[:, None]
+
+    def _refined_duals(self, z: np.ndarray, q: np.ndarray, R: np.ndarray, lam: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(z, y) in OSQP's sign convention (P z + q + A'y = 0; y <= 0 on l-active rows):
+        y = -lam on the active rows R, the dynamics multipliers from the state columns
+        (M_E' y_dyn = -(P z + q + A_R' y_R)_E, per channel with Phi'), and None unless the
+        whole stationarity residual is below 1e-7 of its largest term."""
+        nx = self.nx
+        y = np.zeros(self.m)
+        y[R] = -lam
+        pr, pc, pv = self._P_coo
+        grad = np.bincount(pr, weights=pv * z[pc], minlength=self.nz) + q
+        aty = np.bincount(self.coo_c, weights=self.coo * y[self.coo_r], minlength=self.nz)
+        if nx:
+            r = self._to_channels(grad[:nx] + aty[:nx])
+            y[:nx] = -self._from_channels(self._Phi.T @ r)
+            aty = np.bincount(self.coo_c, weights=self.coo * y[self.coo_r], minlength=self.nz)
+        scale = max(1.0, float(np.abs(grad).max()), float(np.abs(aty).max()))
+        if np.abs(grad + aty).max() > 1e-7 * scale:
+            return None
+        return z, y
 
 
 class CondensedMpcProblem(MpcProblem):
@@ -794,8 +1044,7 @@ class CondensedMpcProblem(MpcProblem):
         self.coo_c = np.concatenate(coo.cols)
         self.A, self.perm = csc_with_map(self.coo_r, self.coo_c, (self.m, self.nz))
         self.coo = np.concatenate(coo.vals)
-        self.t_sign = np.array([1.0, 1.0, -1.0, -1.0])
-        self.t_look = np.array([0.0, 1.0, 0.0, 1.0])
+        self._terminal_tables()
         self.l = np.zeros(self.m)
         self.u = np.zeros(self.m)
         self.u[self.m_hard:] = INF
@@ -854,16 +1103,15 @@ class CondensedMpcProblem(MpcProblem):
             A[:] = a
         # delta_t (2, Nd) per step into the stacked [e0; delta] buffer
         dl = self._ed[2:].reshape(h, 2, N, d)
-        dl[:, 0] = (self.a00 * R[:-1, :, :d] + self.a01 * R[:-1, :, d:] + self.b0 * A
-                    - R[1:, :, :d])
-        dl[:, 1] = (self.a10 * R[:-1, :, :d] + self.a11 * R[:-1, :, d:] + self.b1 * A
-                    - R[1:, :, d:])
+        dl[:, 0] = R[:-1, :, :d] + self.a01 * R[:-1, :, d:] + self.b0 * A - R[1:, :, :d]
+        dl[:, 1] = self.a11 * R[:-1, :, d:] + self.b1 * A - R[1:, :, d:]
         umax = self.model.max_input
         np.subtract(-umax, A, out=self.l_ub)
         np.subtract(umax, A, out=self.u_ub)
         return self.q
 
-    def set_state(self, p: np.ndarray, v: np.ndarray, vb: np.ndarray | None = None) -> None:
+    def set_state(self, p: np.ndarray, v: np.ndarray, vb: np.ndarray | None = None,
+                  tau: np.ndarray | None = None) -> None:
         d, h, N = self.d, self.h, self.N
         R = self.R
         e0 = self._ed[:2].reshape(2, N, d)
@@ -881,7 +1129,7 @@ class CondensedMpcProblem(MpcProblem):
         off = R[1:, :, d:] + self.F[:, :, d:]
         np.subtract(vb, off, out=self.u_vb)
         np.subtract(-vb, off, out=self.l_vb)
-        self.tau = self.braking.lookahead(vb[h - 1].max(axis=1))
+        self.tau = self.braking.lookahead(vb[h - 1].max(axis=1)) if tau is None else tau
 
     def _coefficient_tables(self) -> None:
         """Constant parts of the row coefficients: g_p per entry, and the pieces of the
@@ -913,14 +1161,16 @@ class CondensedMpcProblem(MpcProblem):
             n, b, act = lin.obstacle_normal, lin.obstacle_offset, lin.obstacle_active
             nf = n.reshape(-1)
             np.multiply(nf[self._on_n], self._on_coef, out=coo[self.v_on])
-            np.copyto(self.l_o, b - np.einsum("jikd,jid->jik", n, xp))
+            np.copyto(self.l_o, b - einsum("jikd,jid->jik", n, xp))
             np.copyto(self.l_o, -INF, where=~act)
             if self.n_q:
                 cq = self._oq_base + self._oq_slope * tau[self._oq_agent]
                 np.multiply(nf[self._oq_n], cq, out=coo[self.v_oq])
                 xq = xp[h - 1] + tau[:, None] * X[h - 1, :, d:]
-                np.copyto(self.l_q, b[h - 1] - np.einsum("ikd,id->ik", n[h - 1], xq))
+                np.copyto(self.l_q, b[h - 1] - einsum("ikd,id->ik", n[h - 1], xq))
                 np.copyto(self.l_q, -INF, where=~act[h - 1])
+                if h == 1 and not self.n_s:
+                    self._drop_implied_rows(tau)
         if M:
             n, act = lin.pair_normal, lin.pair_active
             I, J = self.pairs.I[:M], self.pairs.J[:M]
@@ -929,12 +1179,25 @@ class CondensedMpcProblem(MpcProblem):
             self._nf_pair, self._tau = nf, tau
             np.multiply(nf[self._pn_n], self._pn_coef, out=coo[self.v_pn])
             rd = xp[:hp, I] - xp[:hp, J]
-            np.copyto(self.l_p, self.c_pair - np.einsum("jmd,jmd->jm", n[:hp], rd))
+            np.copyto(self.l_p, self.c_pair - einsum("jmd,jmd->jm", n[:hp], rd))
             np.copyto(self.l_p, -INF, where=~act[:hp])
             if self.n_t:
                 self._terminal_pairs(lin, xp[h - 1], X[h - 1, :, d:])
 
-    def _write_terminal_pair_values(self, side: np.ndarray, ta: np.ndarray) -> None:
+    def _drop_implied_rows(self, tau: np.ndarray) -> None:
+        """Hard QP, h = 1: slot s's point row b0 n'W >= l_o and look-ahead row
+        (b0 + tau b1) n'W >= l_q have the same normal on the one input W_0, so the one with
+        the larger l / coefficient implies the other, which gets l = -inf (the same feasible
+        set; not in the L1 QP, where the shared slack makes the rows non-parallel). Why: two
+        parallel active rows make the KKT system singular (OSQP's polishing and
+        :meth:`refine` fail on it and ADMM stalls)."""
+        lo, lq = self.l_o[0], self.l_q
+        cq = (self._oq_base + self._oq_slope * tau[self._oq_agent]).reshape(self.N, self.K, -1)
+        q_first = lq / cq[:, :, 0] > lo / self._oq_base[0]
+        np.copyto(lo, -INF, where=q_first)
+        np.copyto(lq, -INF, where=~q_first)
+
+    def _write_terminal_pair_values(self, nh: np.ndarray, ta: np.ndarray) -> None:
         ct = self._pt_base + self._pt_slope * self._tau[self._pt_agent]
         np.multiply(self._nf_pair[self._pt_n], ct, out=self.coo[self.v_pt])
 
@@ -1168,8 +1431,8 @@ class MpcController(Controller):
         T = lay.T
         P = X[:, :, :d]
         dq = tau[:, None] * X[h - 1, :, d:]  # (N, d): q_h - p_h
-        obs = dict(obstacle_normal=None, obstacle_offset=None, obstacle_active=None,
-                   obstacle_slot=None)
+        obs: dict[str, Any] = dict(obstacle_normal=None, obstacle_offset=None,
+                                   obstacle_active=None, obstacle_slot=None)
         rng = prm.obstacle_range
         if K:
             table = self.table
@@ -1178,27 +1441,28 @@ class MpcController(Controller):
                 H, Nn, B = self._moving_planes(P, P[h - 1] + dq, T)
             else:
                 H, Nn = table.halfspaces(pts)  # (h N, L), (h N, L, d)
-                B = np.einsum("mld,md->ml", Nn, pts) - H
+                B = einsum("mld,md->ml", Nn, pts) - H
                 if T:
                     Ht = H[(h - 1) * N:]
-                    hq = Ht + np.einsum("nld,nd->nl", Nn[(h - 1) * N:], dq)
+                    hq = Ht + einsum("nld,nd->nl", Nn[(h - 1) * N:], dq)
                     need = (hq < 0.0) & (Ht >= 0.0)
                     if need.any():
                         hs, ns, sp_ = table.segment_halfspaces(P[h - 1], P[h - 1] + dq)
-                        bs = np.einsum("nld,nld->nl", ns, sp_) - hs
+                        bs = einsum("nld,nld->nl", ns, sp_) - hs
                         Ht[need] = hs[need]
                         Nn[(h - 1) * N:][need] = ns[need]
                         B[(h - 1) * N:][need] = bs[need]
             slots = select_slots(H, K)
             if slots is None:
-                slot_idx = np.broadcast_to(np.arange(K), (h * N, K))
+                slot_idx = lay.slot_all
             else:
                 H, Nn, B = gather_slots(slots, H, Nn, B)
                 slot_idx = slots
             active = H <= rng
             obs = dict(obstacle_normal=Nn.reshape(h, N, K, d), obstacle_offset=B.reshape(h, N, K),
                        obstacle_active=active.reshape(h, N, K),
-                       obstacle_slot=np.where(active, slot_idx, -1).reshape(h, N, K))
+                       obstacle_slot=np.where(active, slot_idx, -1).reshape(h, N, K),
+                       identity_slots=slots is None)
         pn = pa = None
         if M:
             pairs = self.layout.pairs
@@ -1210,8 +1474,8 @@ class MpcController(Controller):
             dist = dist.reshape(h, M)
             if T:
                 nh, dh = n[h - 1], dist[h - 1]
-                wi = np.einsum("md,md->m", nh, dq[I])
-                wj = np.einsum("md,md->m", nh, dq[J])
+                wi = einsum("md,md->m", nh, dq[I])
+                wj = einsum("md,md->m", nh, dq[J])
                 # the smallest n . x over the vertices of S_I - S_J
                 low = dh + np.minimum(wi, 0.0) - np.maximum(wj, 0.0)
                 c = lay.c_pair
@@ -1245,8 +1509,9 @@ class MpcController(Controller):
                 return False
         if M and lin.pair_active is not None and not lin.pair_active.all():
             I, J = lay.pairs.I[:M], lay.pairs.J[:M]
-            diff = P[:, I] - P[:, J]
-            if np.sqrt(np.einsum("jmd,jmd->jm", diff, diff)).min() - lay.c_pair < tol:
+            D = lay.pair_diff
+            diff = D @ P if D is not None else P[:, I] - P[:, J]  # (h, M, d)
+            if np.sqrt(einsum("jmd,jmd->jm", diff, diff)).min() - lay.c_pair < tol:
                 return False
         return True
 
@@ -1273,11 +1538,11 @@ class MpcController(Controller):
                     batch.centers[:] = saved
                     batch.refresh_groups()
                 H[j], Nn[j] = hs, ns
-                B[j] = np.einsum("mld,mld->ml", ns, s) - hs
+                B[j] = einsum("mld,mld->ml", ns, s) - hs
             else:
                 rel = P[j][:, None, :] - shift[None]
                 H[j], Nn[j] = table.halfspaces(rel)
-                B[j] = np.einsum("mld,mld->ml", Nn[j], rel) - H[j] + np.einsum(
+                B[j] = einsum("mld,mld->ml", Nn[j], rel) - H[j] + einsum(
                     "mld,ld->ml", Nn[j], shift)
         return H.reshape(h * N, L), Nn.reshape(h * N, L, d), B.reshape(h * N, L)
 
@@ -1290,7 +1555,8 @@ class MpcController(Controller):
             ce = self.params.coarse_eps
             qp = OsqpQp(lay.P, q, A, lay.l, lay.u, self.settings,
                         coarse_eps=ce if ce > 0 else None, backup=self.params.backup_solver,
-                        static_scaling=self.params.static_scaling)
+                        static_scaling=self.params.static_scaling,
+                        refine=lay.refine if lay is self.hard else None)
         else:
             qp.update(q=q, l=lay.l, u=lay.u, Ax=lay.Ax())
         return qp, qp.solve(x0, y0)
@@ -1299,7 +1565,7 @@ class MpcController(Controller):
               vb: np.ndarray, lin: Linearisation) -> np.ndarray:
         r_p, r_v, a = self.window.at(k, obs.reference)
         q = lay.set_reference(r_p, r_v, a)
-        lay.set_state(p, v, vb)
+        lay.set_state(p, v, vb, lin.tau)
         lay.set_rows(lin)
         return q
 
@@ -1385,9 +1651,9 @@ class MpcController(Controller):
         self.layout = lay
         self.plan = (X, U)
         self.plan_step = k
-        slack = float(np.max(slacks, initial=0.0))
+        slack = float(slacks.max(initial=0.0))
         umax = self.model.max_input
-        u = np.clip(U[0], -umax, umax)
+        u = np.minimum(np.maximum(U[0], -umax), umax)
         relaxed = slack > self.params.slack_tolerance
         msg = "hard QP" if lay is self.hard else f"L1 QP after {statuses[0]}; slack {slack:.3g}"
         if statuses[-1].startswith("clarabel"):

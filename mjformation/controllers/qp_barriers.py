@@ -48,6 +48,12 @@ from mjformation.geometry.queries import ObstacleSet
 
 DEFAULT_BACKOFF = 1e-3  # [units] safety-row back-off, above the QP residual (1e-5 relative)
 
+try:  # np.einsum's C core: the same function without the ~1 us Python wrapper per call, which
+    # is most of its cost on the controllers' (N, d) arrays (numpy 2.x; else np.einsum)
+    from numpy._core.multiarray import c_einsum as einsum
+except ImportError:  # pragma: no cover - other numpy layouts
+    einsum = np.einsum
+
 
 @dataclass
 class ObstacleTable:
@@ -149,11 +155,11 @@ def segment_closest(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarr
     segments (rows of (M, d) arrays), the classical clamped solution (Ericson, Real-Time
     Collision Detection, 5.1.9), vectorised; degenerate segments (points) are handled."""
     d1, d2, r = a1 - a0, b1 - b0, a0 - b0
-    a = np.einsum("md,md->m", d1, d1)
-    e = np.einsum("md,md->m", d2, d2)
-    b = np.einsum("md,md->m", d1, d2)
-    c = np.einsum("md,md->m", d1, r)
-    f = np.einsum("md,md->m", d2, r)
+    a = einsum("md,md->m", d1, d1)
+    e = einsum("md,md->m", d2, d2)
+    b = einsum("md,md->m", d1, d2)
+    c = einsum("md,md->m", d1, r)
+    f = einsum("md,md->m", d2, r)
     eps = 1e-14
     pa, pe = a > eps, e > eps
     a_s, e_s = np.where(pa, a, 1.0), np.where(pe, e, 1.0)
@@ -237,7 +243,7 @@ def nearest_slots(points: np.ndarray, table: ObstacleTable, k_slots: int, range_
     if table.count == 0 or k_slots == 0 or m == 0:
         return np.full((m, k_slots), -1, np.int64)
     diff = points[:, None, :] - table.centers[None, :, :]
-    lb = np.sqrt(np.einsum("mod,mod->mo", diff, diff)) - table.bounding - table.inflate
+    lb = np.sqrt(einsum("mod,mod->mo", diff, diff)) - table.bounding - table.inflate
     if table.count <= k_slots:
         out = np.full((m, k_slots), -1, np.int64)
         out[:, : table.count] = np.where(lb <= range_, np.arange(table.count), -1)
@@ -248,7 +254,7 @@ def nearest_slots(points: np.ndarray, table: ObstacleTable, k_slots: int, range_
 
 def unit_pairs(diff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(unit rows (M, d), norms (M,)) of diff (M, d); a zero row gets the first axis."""
-    dist = np.sqrt(np.einsum("md,md->m", diff, diff))
+    dist = np.sqrt(einsum("md,md->m", diff, diff))
     n = diff / np.maximum(dist, 1e-12)[:, None]
     if dist.size and dist.min() <= 1e-12:
         bad = dist <= 1e-12
@@ -273,7 +279,7 @@ class PairPattern:
         if not self.full:
             assert positions is not None and pattern_range is not None
             diff = positions[iu] - positions[ju]
-            dist = np.sqrt(np.einsum("md,md->m", diff, diff)) - extent
+            dist = np.sqrt(einsum("md,md->m", diff, diff)) - extent
             keep = dist <= pattern_range
             iu, ju = iu[keep], ju[keep]
         self.I = iu.astype(np.int64)
@@ -290,5 +296,5 @@ class PairPattern:
             return True
         iu, ju = np.triu_indices(self.n_agents, 1)
         diff = positions[iu] - positions[ju]
-        near = np.sqrt(np.einsum("md,md->m", diff, diff)) - extent <= range_
+        near = np.sqrt(einsum("md,md->m", diff, diff)) - extent <= range_
         return bool(np.all(self._held[iu[near], ju[near]]))

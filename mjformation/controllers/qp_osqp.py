@@ -26,14 +26,21 @@ tiny authority (a tangent plane on the next position, which the input moves by o
 dt^2/2 u) have huge multipliers, and ADMM needs hundreds of iterations to reach 1e-5 on them.
 Phase 1 runs ADMM to ``coarse_eps`` with OSQP's polishing (an exact KKT solve on the guessed
 active set); its answer is kept when polishing succeeded and the violation recomputed here is
-<= ``polish_violation``; otherwise phase 2 continues from that iterate to the tight tolerance
-with the ordinary trust rule and without polishing. Phase 2 first resets rho to its initial
-value when phase 1's adaptation moved it by more than ``rho_reset_factor``: measured on the
-MPC h = 1 QPs of wave_many, a rho adapted to the coarse pass made 2 % of the phase-2 solves
-run into the 4000-iteration cap (from a fresh rho they take < 300). One dummy variable with
-an active equality row is appended internally in this mode (invisible to callers): OSQP
-prints a line to stdout whenever it polishes a problem without active rows, and the dummy
-row keeps the active set non-empty.
+<= ``polish_violation``; otherwise (after the refinement below, if any) phase 2 continues from
+that iterate to the tight tolerance with the ordinary trust rule and without polishing.
+Phase 2 first resets rho to its initial value when phase 1's adaptation moved it by more than
+``rho_reset_factor``: measured on the MPC h = 1 QPs of wave_many, a rho adapted to the coarse
+pass made 2 % of the phase-2 solves run into the 4000-iteration cap (from a fresh rho they
+take < 300). One dummy variable with an active equality row is appended internally in this
+mode (invisible to callers): OSQP prints a line to stdout whenever it polishes a problem
+without active rows, and the dummy row keeps the active set non-empty.
+
+Refinement (``refine``, given by the MPC): when phase 1 reached the coarse tolerance but
+OSQP's polishing failed (its active-set guess, read off the ADMM iterate, held a row that is
+only nearly active or missed one), a caller-supplied exact active-set solver gets the phase-1
+iterate and returns a KKT point or nothing (``MpcProblem.refine`` in :mod:`mpc`); it is kept
+under the same rule as a polished answer (recomputed violation <= ``polish_violation``),
+reported as ``solved (refined)``; else phase 2 runs as before.
 
 Settings (``osqp_settings``): eps_abs = eps_rel = 1e-5 (the controllers add a 1e-3 back-off to
 their safety rows, far above the resulting residual), polishing off unless two-phase,
@@ -49,6 +56,7 @@ the CSC pattern's own row/column arrays (one ``bincount``) rather than a scipy p
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -100,7 +108,7 @@ def row_violation(A: sp.spmatrix, z: np.ndarray, l: np.ndarray, u: np.ndarray) -
     return float(max(0.0, np.max(l - az), np.max(az - u)))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~3 us per solve
 class QpSolution:
     """x (n,), y (m,) primal/dual (copies); status: OSQP's word; status_val: its code;
     iterations (both phases); solve_time [s] (wall time of the solve calls); trusted (see
@@ -144,7 +152,10 @@ class OsqpQp:
         otherwise repeats its equilibration at every matrix update, which is half of an
         update's cost (MPC h = 10: 225 vs 98 us); each step then costs four elementwise
         products. Termination is judged on the scaled problem; the trust rule's violation
-        check is in the original units.
+        check is in the original units; refine: ``refine(x, y, q, l, u) -> (x, y) | None``, an
+        exact solve from phase 1's iterate (x, y) and this problem's current vectors when
+        OSQP's polishing failed (module docstring; the caller's A values must be the ones
+        last given to ``update``), counted in ``refined``.
     """
 
     def __init__(self, P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, l: np.ndarray,
@@ -152,13 +163,15 @@ class OsqpQp:
                  accept_violation: float = 1e-4,
                  coarse_eps: float | tuple[float, ...] | None = None,
                  polish_violation: float = 1e-6, rho_reset_factor: float = 5.0,
-                 backup: bool = False, static_scaling: bool = False):
+                 backup: bool = False, static_scaling: bool = False,
+                 refine: Callable[..., tuple[np.ndarray, np.ndarray] | None] | None = None):
         self.P = sp.triu(sp.csc_matrix(P), format="csc")
         self.P.sort_indices()
         self.A = sp.csc_matrix(A, copy=True)
         self.A.sort_indices()
         self.n, self.m = self.A.shape[1], self.A.shape[0]
         n, m, nnz = self.n, self.m, self.A.nnz
+        self._nnz = nnz
         self.accept_violation = float(accept_violation)
         self.settings = osqp_settings() if settings is None else dict(settings)
         if coarse_eps is not None and not isinstance(coarse_eps, (tuple, list)):
@@ -168,6 +181,8 @@ class OsqpQp:
         self.rho_reset_factor = float(rho_reset_factor)
         self.backup = bool(backup) and BACKUP_AVAILABLE
         self.backup_solves = 0
+        self.refine = refine
+        self.refined = 0
         self._pad = coarse_eps is not None
         k = 1 if self._pad else 0
         # internal buffers (with the dummy variable / row when padded); q, l, u are views
@@ -229,7 +244,11 @@ class OsqpQp:
             self._phase_settings.append(self._settings_object(
                 eps_abs=self.settings["eps_abs"], eps_rel=self.settings["eps_rel"],
                 polishing=False))
+            self._bare_settings = [self._settings_object(eps_abs=e, eps_rel=e, polishing=False)
+                                   for e in self.coarse_eps]
         self._phase = -1 if self.coarse_eps is None else 0
+        self._phase_polish = True
+        self._polish = True  # OSQP's polishing on in the coarse phases (see solve)
         self._good: tuple[np.ndarray, np.ndarray] | None = None
         self._restore = False
         self._rejected = ""
@@ -261,8 +280,8 @@ class OsqpQp:
         if u is not None:
             np.minimum(u, OSQP_INF, out=self.u)
         if Ax is not None:
-            if len(Ax) != self.A.nnz:
-                raise SolverError(f"Ax has {len(Ax)} values for a pattern of {self.A.nnz}")
+            if len(Ax) != self._nnz:
+                raise SolverError(f"Ax has {len(Ax)} values for a pattern of {self._nnz}")
             np.copyto(self.A.data, Ax)
         if (l is not None or u is not None) and (self.l > self.u).any():
             self._rejected = "crossed bounds (l > u)"
@@ -270,7 +289,7 @@ class OsqpQp:
         if self._scaled:
             self._push_vectors(q is not None, l is not None, u is not None)
             if Ax is not None:
-                np.multiply(self.A.data, self._wA, out=self._Ax[: self.A.nnz])
+                np.multiply(self.A.data, self._wA, out=self._Ax[: self._nnz])
         vec = q is not None or l is not None or u is not None
         if self._ext is not None:
             code = 0
@@ -311,7 +330,7 @@ class OsqpQp:
         if self.m == 0:
             return 0.0
         az = np.bincount(self._rows, weights=self.A.data * z[self._cols], minlength=self.m)
-        return float(max(0.0, (self.l - az).max(), (az - self.u).max()))
+        return float(np.maximum(self.l - az, az - self.u).max(initial=0.0))
 
     def _warm(self, x: np.ndarray | None, y: np.ndarray | None = None) -> None:
         if self._scaled:
@@ -350,17 +369,30 @@ class OsqpQp:
         iters = 0
         if self.coarse_eps is not None:
             # coarse ADMM + polish (an exact KKT solve on the guessed active set), then the
-            # next, finer tolerance from the same iterate
+            # next, finer tolerance from the same iterate. With a refinement, OSQP's
+            # polishing (0.1 ms at MPC h = 10) is skipped while it would fail: after a refined
+            # answer whose start guess (OSQP's own active-set rule) was wrong, until one where
+            # it was right (or the refinement gave up).
+            polish = self.refine is None or self._polish
             for phase in range(len(self.coarse_eps)):
-                if self._phase != phase:
-                    self._set_phase(phase)
+                if self._phase != phase or self._phase_polish != polish:
+                    self._set_phase(phase, polish)
                 info, x, y = self._run()
                 iters += int(info.iter)
                 if int(info.status_val) == _SOLVED and int(info.status_polish) == 1:
                     violation = self.violation(x)
                     if violation <= self.polish_violation and np.isfinite(violation):
                         return self._result(info, x, y, iters, t0, True, violation, True)
-                elif int(info.status_val) != _SOLVED:
+                if int(info.status_val) == _SOLVED and self.refine is not None:
+                    exact = self.refine(x, y, self.q, self.l, self.u)
+                    self._polish = exact is None or exact[2]
+                    if exact is not None:
+                        violation = self.violation(exact[0])
+                        if violation <= self.polish_violation and np.isfinite(violation):
+                            self.refined += 1
+                            return self._result(info, exact[0], exact[1], iters, t0, True,
+                                                violation, True, status="solved (refined)")
+                if int(info.status_val) != _SOLVED:
                     # infeasible or stalled already at a coarse tolerance: a finer one will
                     # not do better (the trust rule still applies to the answer)
                     return self._finish(info, x, y, iters, t0)
@@ -432,17 +464,22 @@ class OsqpQp:
             return self._backup_solve(sol, t0)
         return sol
 
-    def _set_phase(self, phase: int) -> None:
+    def _set_phase(self, phase: int, polish: bool = True) -> None:
+        """Settings of phase ``phase`` (coarse phases with or without OSQP's polishing)."""
         assert self.coarse_eps is not None
+        coarse = phase < len(self.coarse_eps)
         if self._phase_settings is not None:
-            self._ext.update_settings(self._phase_settings[phase])
-        elif phase < len(self.coarse_eps):
+            bare = coarse and not polish
+            self._ext.update_settings((self._bare_settings if bare else self._phase_settings)
+                                      [phase])
+        elif coarse:
             e = self.coarse_eps[phase]
-            self._solver.update_settings(eps_abs=e, eps_rel=e, polishing=True)
+            self._solver.update_settings(eps_abs=e, eps_rel=e, polishing=polish)
         else:
             self._solver.update_settings(eps_abs=self.settings["eps_abs"],
                                          eps_rel=self.settings["eps_rel"], polishing=False)
         self._phase = phase
+        self._phase_polish = polish or not coarse
 
     def _run(self) -> tuple[Any, np.ndarray, np.ndarray]:
         if self._ext is not None:
@@ -458,14 +495,15 @@ class OsqpQp:
         return info, x[: self.n].copy(), y[: self.m].copy()
 
     def _result(self, info: Any, x: np.ndarray, y: np.ndarray, iters: int, t0: float,
-                trusted: bool, violation: float, polished: bool = False) -> QpSolution:
+                trusted: bool, violation: float, polished: bool = False,
+                status: str | None = None) -> QpSolution:
         elapsed = time.perf_counter() - t0
         code = int(info.status_val)
         if trusted:
             self._good = (x, y)
         self._restore = not trusted
-        return QpSolution(x=x, y=y, status=str(info.status), status_val=code,
-                          iterations=iters, solve_time=elapsed, trusted=trusted,
+        return QpSolution(x=x, y=y, status=str(info.status) if status is None else status,
+                          status_val=code, iterations=iters, solve_time=elapsed, trusted=trusted,
                           violation=violation, infeasible=code in _PRIMAL_INFEASIBLE,
                           polished=polished)
 
