@@ -7,8 +7,9 @@ Cases (targets from the project brief):
     and solve, checks). Each case runs ``REPEATS`` times; printed: the median over repeats
     of the per-run median wall time per step, its range over repeats, and the same for the
     thread CPU time (``time.thread_time``: less sensitive to other processes on a shared VM);
-    for the MPC also the hard solves answered by the exact active-set refinement (OSQP's
-    polishing failed) and by the interior-point backup;
+    for the MPC also the hard solves answered from the previous step's active set without
+    OSQP (``active set``), by the exact active-set refinement after OSQP's failed polishing
+    (``refined``) and by the interior-point backup;
   * the same QPs written in cvxpy: one ``Variable`` z, sparse ``Parameter`` s with our exact
     sparsity pattern for A (equality, one-sided and two-sided rows), our P, ``Parameter`` q
     and bounds; OSQP backend, eps_abs = eps_rel = 1e-5, warm start, polishing off; solved at
@@ -201,7 +202,8 @@ def timed_cases(loop: Loop, cases: list, repeats: int) -> dict:
             ctrl = make_controller(name, prm)
             wall, cpu, st, it = loop.run(ctrl)
             qp = getattr(ctrl, "qp_hard", None)  # MPC: steps refined / sent to the backup
-            extra = (qp.refined, qp.backup_solves) if qp is not None else None
+            extra = ((qp.refined, qp.backup_solves, ctrl.active_set_hits) if qp is not None
+                     else None)
             runs[label].append((med(wall), med(cpu), st, it, extra))
     out = {}
     for label, rs in runs.items():
@@ -246,7 +248,7 @@ def main() -> None:
         if name != "lqr":
             out += f"  iters med {r['iters']:.0f} p90 {r['iters90']:.0f}"
         if r["qp"] is not None:
-            out += f"  refined {r['qp'][0]} backup {r['qp'][1]}"
+            out += f"  active set {r['qp'][2]} refined {r['qp'][0]} backup {r['qp'][1]}"
         print(out + f"  non-solved {r['bad']}")
 
     if cp is None:

@@ -341,6 +341,36 @@ def test_active_set_guess_gives_the_osqp_answer():
     assert exact >= 20
 
 
+def test_active_set_solve_never_holds_two_parallel_twins():
+    """R1 and R2 of one slot are parallel rows: from an empty guess, a fast approach violates
+    both at u_nom; the solve adds only the binding one (two would make the KKT matrix
+    singular) and returns OSQP's 1e-10 answer, every row met."""
+    m = model(1, 2)
+    obstacles = [Sphere("s", [1.5, 0.4], 0.5, margin=0.1)]  # off-axis: no row parallel to a box
+    ref = ref_sample([[4.0, 0.0]], vel=[[0.0, 0.0]])
+    params = ClfCbfParams()
+    table = ObstacleTable.build(obstacles, m.dim, m.radius, params.backoff)
+    lay = ClfCbfLayout(m, params, table, PairPattern(1))
+    both = 0
+    for speed in np.linspace(0.5, 1.5, 11):  # (faster: the hard QP is infeasible)
+        p, v = np.array([[0.0, 0.0]]), np.array([[speed, 0.0]])
+        vals = lay.values(p, v, ref, ref.velocities)
+        none = np.zeros(lay.m0, bool)
+        z0 = -lay._p_inv * vals.q  # the unconstrained minimiser: u_nom, s = 0
+        az = np.bincount(lay.coo_r, weights=vals.coo * z0[lay.coo_c], minlength=lay.m0)
+        r1, r2 = lay.row_obs, lay.row_obs + lay.N * lay.K
+        both += bool(az[r1] < vals.l[r1] - 1e-9 and az[r2] < vals.l[r2] - 1e-9)
+        out = lay.active_set_solve(vals, none, none, max_passes=6)
+        assert out is not None
+        z, y, violation, _ = out
+        assert violation <= 1e-6 and not (y[r1] < 0 and y[r2] < 0)
+        qp = lay.matrices(vals)
+        tight = OsqpQp(qp.P, qp.q, qp.A, qp.l, qp.u,
+                       osqp_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100000)).solve()
+        np.testing.assert_allclose(z, tight.x, atol=1e-6)
+    assert both >= 3
+
+
 def test_qp_set_up_once_and_updated():
     m, p, v, ref, obstacles = scene_2d()
     ctrl = ClfCbfController({})

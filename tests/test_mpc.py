@@ -237,6 +237,49 @@ def test_refine_returns_the_kkt_point(form, terminal):
     assert refined >= 5
 
 
+@pytest.mark.parametrize("h, terminal", [(6, "stage"), (3, "stage"), (6, "lqr")])
+def test_active_set_answers_are_the_qp_minimiser(h, terminal):
+    """Steps answered from the previous step's active set (no OSQP; sparse form) return the
+    minimiser of their own QP: (z, y) meets the KKT conditions (primal and dual feasibility,
+    complementarity, stationarity P z + q + A'y = 0), its objective is not above that of a
+    1e-10 OSQP solve, and its inputs match that solve where the problem is well conditioned."""
+    m, obstacles, ref, p, v = obstacle_scene()
+    p = np.array([[0.3, -0.1], [0.25, 0.65]])  # heading for the sphere and each other
+    v = np.array([[1.5, 0.1], [1.4, -0.3]])
+    ctrl = MpcController({"horizon": h, "formulation": "sparse", "terminal_cost": terminal})
+    ctrl.reset(static_setup(m, ref, obstacles))
+    answers = []
+    solve = ctrl._active_set_solve
+    ctrl._active_set_solve = lambda *a: answers.append(solve(*a)) or answers[-1]
+    answered = 0
+    for k in range(25):
+        answers.clear()
+        cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))
+        assert cmd.info.status == "solved"
+        if cmd.info.solver_status == "solved (active set)":
+            answered += 1
+            z, y = answers[0].x, answers[0].y
+            lay = ctrl.hard
+            qp = lay.matrices(lay.q)
+            az = qp.A @ z
+            assert np.all(az >= qp.l - 1e-9) and np.all(az <= qp.u + 1e-9)
+            assert np.all(y[az > qp.l + 1e-9] >= -1e-9) and np.all(y[az < qp.u - 1e-9] <= 1e-9)
+            P = qp.P + sp.triu(qp.P, 1).T
+            assert np.abs(P @ z + qp.q + qp.A.T @ y).max() <= 1e-6 * max(1.0, np.abs(y).max())
+            tight = OsqpQp(qp.P, qp.q, qp.A, qp.l, qp.u,
+                           osqp_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000)).solve()
+            f_z, f_t = (0.5 * x @ P @ x + qp.q @ x for x in (z, tight.x))
+            assert f_z <= f_t + 1e-6 * max(1.0, abs(f_z))
+            if tight.status == "solved":
+                w = slice(lay.nx, lay.nx + lay.nu)
+                np.testing.assert_allclose(z[w], tight.x[w], atol=1e-6)
+            assert cmd.info.violation <= 1e-6
+            np.testing.assert_allclose(cmd.u, z[lay.nx: lay.nx + lay.N * lay.d].reshape(
+                cmd.u.shape) + lay.a[0], atol=1e-12)
+        p, v = exact_next(m, p, v, cmd.u)
+    assert answered >= 10
+
+
 def test_h1_drops_the_implied_one_of_two_parallel_rows():
     """h = 1 (condensed): a slot's point row b0 n'W >= l_o and look-ahead row
     (b0 + tau b1) n'W >= l_q are parallel; exactly the tighter one keeps its bound."""
@@ -297,7 +340,7 @@ def test_infeasible_hard_qp_goes_to_the_l1_stage():
 
 def test_stalled_qp_returns_the_feasible_candidate():
     m, obstacles, ref, p, v = obstacle_scene()
-    ctrl = MpcController({"horizon": 5})
+    ctrl = MpcController({"horizon": 5, "active_set": False})  # OSQP answers every step
     ctrl.reset(static_setup(m, ref, obstacles))
     for k in range(15):
         cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))

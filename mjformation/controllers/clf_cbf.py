@@ -76,9 +76,15 @@ preallocated buffers. Stage 0 is first solved exactly from the previous step's a
 with the diagonal P, a pass or two, trusted when primal and dual feasible with the recomputed
 violation <= 1e-6, OSQP's rule for a polished answer); OSQP (then warm-started from that
 answer) runs only when the guess does not settle, and after a miss the guess waits 1, 2, 4,
-.. 16 steps. Measured (wave_many): the guess answers ~80 % of the steps in one pass (~35 us
-against ~90 us for OSQP's update and solve), step 0.145 -> 0.12 ms; the answers equal
-OSQP's polished ones (tested to 1e-7), the closed loop to 8e-5 in position (ADMM steps).
+.. 16 steps. A pass never holds both rows R1 and R2 of one slot or pair: they are parallel
+(the same normal on the same inputs), so holding both made the KKT matrix singular and the
+guess fail; of two such rows the one binding along the normal is kept (the other is then met,
+which the next pass checks like any row). For small QPs (m x n <= 4096, e.g. 5 agents) the
+active rows are read off a dense copy of A. Measured (wave_many): the guess answers 199 of
+the 200 steps (was 151: 18 misses, all two parallel rows added together, and 31 steps waiting
+after them; 130 in one pass, 66 in two), step 0.112 -> 0.095 ms (earlier 0.145 -> 0.12 with the
+guess itself); the answers equal OSQP's polished ones (tested to 1e-7), the closed loop to
+3e-5 in position (the steps OSQP's ADMM answered before), 1e-15 at the end.
 """
 
 from __future__ import annotations
@@ -196,15 +202,21 @@ class QpMatrices:
 
 @dataclass
 class StepValues:
-    """The numbers of one step's stage-0 QP (COO-ordered A values already permuted)."""
+    """The numbers of one step's stage-0 QP: coo, the A values in COO order (for the
+    violation check and the active-set solve); ``Ax`` = coo[perm], CSC order (OSQP's), made
+    on use (the steps the active-set guess answers never need it)."""
 
     q: np.ndarray
-    Ax: np.ndarray
     l: np.ndarray
     u: np.ndarray
     u_nom: np.ndarray  # (N, d)
     clf_scale: float
-    coo: np.ndarray | None = None  # the A values in COO order (for the violation check)
+    coo: np.ndarray
+    perm: np.ndarray
+
+    @property
+    def Ax(self) -> np.ndarray:
+        return self.coo[self.perm]
 
 
 class ClfCbfLayout:
@@ -407,6 +419,18 @@ class ClfCbfLayout:
         self._p_inv = 1.0 / self.stage_P[0].diagonal()
         order = np.argsort(self.coo_r, kind="stable")
         self._row_entry, self._row_of, self._col_of = order, self.coo_r[order], self.coo_c[order]
+        # a dense copy of A (rows of the active set by one gather) while it is small
+        self._dense_rows = self.m0 * self.n0 <= 4096
+        self._A_dense = np.zeros((self.m0, self.n0)) if self._dense_rows else None
+        # R1 and R2 of one obstacle slot / pair are parallel rows (the same normal on the same
+        # inputs, coefficients G1 and G2 - (1 - gamma) G1): their rows and coefficients
+        self._twins: tuple[np.ndarray, np.ndarray, float, float] | None = None
+        if o == 2 and N * K + M:
+            nk = N * K
+            r1 = np.concatenate([self.row_obs + np.arange(nk), self.row_pair + np.arange(M)])
+            r2 = np.concatenate([self.row_obs + nk + np.arange(nk),
+                                 self.row_pair + M + np.arange(M)])
+            self._twins = (r1, r2, float(self._c12[0]), float(self._c12[1]))
 
     def values(self, p: np.ndarray, v: np.ndarray, ref: RefSample, ref_velocity: np.ndarray,
                ) -> StepValues:
@@ -478,8 +502,8 @@ class ClfCbfLayout:
         q = self._q
         if prm.objective == "nominal":
             np.multiply(u_nom, -2.0, out=q[:nu])
-        return StepValues(q=q, Ax=coo[self.perm0], l=lu[0], u=lu[1],
-                          u_nom=u_nom.reshape(N, d), clf_scale=nu_s, coo=coo)
+        return StepValues(q=q, l=lu[0], u=lu[1], u_nom=u_nom.reshape(N, d), clf_scale=nu_s,
+                          coo=coo, perm=self.perm0)
 
     def active_set_solve(self, vals: StepValues, lo: np.ndarray, hi: np.ndarray,
                          max_passes: int = 3
@@ -491,49 +515,87 @@ class ClfCbfLayout:
         C P^-1 C' lam = b + C P^-1 q; lam >= 0 on l-active rows, <= 0 on u-active ones and
         every other row within its bounds make z the unique minimiser (y = -lam in OSQP's
         convention). Each pass drops the row with the most wrong-signed multiplier and adds
-        the violated rows. Returns (z, y, violation, passes) with the recomputed violation
-        <= 1e-6 (the rule for a polished OSQP answer), else None. Why: the guess is the
+        the violated rows, of two parallel twins (R1 and R2 of one slot) only the binding
+        one (:meth:`_twin_losers`). Returns (z, y, violation, passes) with the recomputed
+        violation <= 1e-6 (the rule for a polished OSQP answer), else None. Why: the guess is the
         previous step's active set (a few rows, rarely changing), and one pass (~30 us) costs
         a third of OSQP's update and solve; OSQP answers whenever the guess does not settle.
         """
         l, u, coo, m = vals.l, vals.u, vals.coo, self.m0
-        assert coo is not None
         lo, hi = lo.copy(), hi.copy()
         pinv_q = self._p_inv * vals.q
-        pos = np.empty(m, np.intp)
+        dense = self._dense_rows
+        if dense:  # small QP: the rows of a dense copy of A instead of a gather per pass
+            Ad = self._A_dense
+            Ad[self.coo_r, self.coo_c] = coo
+        else:
+            pos = np.empty(m, np.intp)
         for passes in range(1, max_passes + 1):
             act = lo | hi
             R = np.flatnonzero(act)
             k = len(R)
-            pos[R] = np.arange(k)
-            sel = act[self._row_of]
-            C = np.zeros((k, self.n0))
-            C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
+            if dense:
+                C = Ad[R]
+            else:
+                pos[R] = np.arange(k)
+                sel = act[self._row_of]
+                C = np.zeros((k, self.n0))
+                C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
             side = hi[R]
             CP = C * self._p_inv
             rhs = np.where(side, u[R], l[R]) + C @ pinv_q
             lam, info = _dgesv(CP @ C.T, rhs)[2:] if k else (rhs, 0)
-            if info != 0 or not np.all(np.isfinite(lam)):
+            lam_max = float(np.abs(lam).max(initial=0.0))
+            if info != 0 or not lam_max < INF:
                 return None  # dependent active rows
-            z = lam @ CP - pinv_q
-            az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
+            z = lam @ CP
+            z -= pinv_q
+            if dense:
+                az = Ad @ z
+            else:
+                az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
             slam = np.where(side, -lam, lam)
-            wrong = slam < -1e-9 * max(1.0, float(np.abs(lam).max(initial=0.0)))
-            vlo = ~act & (az < l - 1e-9)
-            vhi = ~act & (az > u + 1e-9)
-            if not (wrong.any() or vlo.any() or vhi.any()):
-                violation = float(np.maximum(l - az, az - u).max(initial=0.0))
+            wrong = k and slam.min() < -1e-9 * max(1.0, lam_max)
+            dl = l - az
+            du = az - u
+            worst_row = np.maximum(dl, du)  # > 0: violated
+            viol = worst_row > 1e-9
+            viol &= ~act
+            violated = viol.any()
+            if not (wrong or violated):
+                violation = max(float(worst_row.max(initial=0.0)), 0.0)
                 if not violation <= 1e-6:
                     return None
                 y = np.zeros(m)
                 y[R] = -lam
                 return z, y, violation, passes
-            if wrong.any():
+            if wrong:
                 worst = R[np.argmin(slam)]
                 lo[worst] = hi[worst] = False
-            lo |= vlo
-            hi |= vhi
+            if violated:
+                if self._twins is not None:
+                    lose = self._twin_losers(viol, act, dl)
+                    viol[lose] = False
+                    lo[lose] = False  # a held twin that loses is released
+                lo |= viol & (dl > 1e-9)
+                hi |= viol & (du > 1e-9)
         return None
+
+    def _twin_losers(self, viol: np.ndarray, act: np.ndarray, dl: np.ndarray) -> np.ndarray:
+        """Rows to leave out of the next active set so that no two parallel rows (R1 and R2
+        of one slot or pair: the same normal on the same inputs) are held together, which
+        would make the KKT matrix singular: where a violated row's twin is held or violated
+        too, the one with the smaller violation per unit coefficient (l - A z) / c (about 0
+        for a held row) is left out; the other then implies it along that normal."""
+        assert self._twins is not None
+        r1, r2, c1, c2 = self._twins
+        v1, v2 = viol[r1], viol[r2]
+        both = (v1 | v2) & (v1 | act[r1]) & (v2 | act[r2])
+        if not both.any():
+            return r1[:0]
+        a, b = r1[both], r2[both]
+        return np.where(dl[a] / c1 >= dl[b] / c2, b, a)
+
 
     def matrices(self, vals: StepValues, stage: int = 0) -> QpMatrices:
         """The full sparse QP of ``stage`` for these values (for tests and the bench)."""

@@ -88,7 +88,19 @@ then guesses a wrong active set, and ADMM needed > 150 iterations plus the backu
 the 200 wave_many steps (h = 10; now 2-7). For h = 1 (condensed) a slot's point and
 look-ahead rows are parallel rows on the one input, so the looser of the two gets l = -inf
 (:meth:`CondensedMpcProblem._drop_implied_rows`, the same feasible set): two parallel active
-rows made the KKT system singular. SolveInfo.violation: the worst
+rows made the KKT system singular.
+
+Active set first (``active_set``, :meth:`MpcController._active_set_solve`): before OSQP, the
+hard QP is solved by the same :meth:`MpcProblem.refine` from the previous step's active set
+(the rows whose multipliers, of an exact answer, shifted like the candidate, are non-zero);
+kept only when its KKT point is checked in the full space and the recomputed violation of
+every row is <= 1e-6 (the rule for a polished OSQP answer), else OSQP solves the step as
+before (warm-started with those multipliers). Why: the active set moves little from step to
+step, and on wave_many the guess answers 184 of 200 steps at h = 10 (2.6 passes on
+average, ~0.27 ms, against ~0.8 ms for OSQP's update, refactorisation and solve plus the
+refinement) and 199 of 200 at h = 1 (~0.05 ms). The answers are exact minimisers, so the
+closed loop equals the OSQP one to 2e-6 (h = 10) / 2e-14 (h = 1) in position.
+SolveInfo.solver_status ``solved (active set)``, iterations 0. SolveInfo.violation: the worst
 violation of the QP's rows by the returned solution, recomputed from the matrices (the trust
 rule's check). The derivation of tau, the recursive-feasibility argument and the measurements
 are in docs/controllers-qp.md.
@@ -133,6 +145,7 @@ from mjformation.controllers.qp_barriers import (
 from mjformation.controllers.qp_osqp import (
     BACKUP_AVAILABLE,
     OsqpQp,
+    QpSolution,
     csc_with_map,
     osqp_settings,
 )
@@ -171,7 +184,10 @@ class MpcParams:
     dual_warm_start: start OSQP's multipliers from the previous ones shifted like the plan;
     formulation: ``sparse``, ``condensed`` or ``auto`` (condensed for h <= 3);
     backup_solver: solve a stalled QP once with Clarabel (if installed); static_scaling:
-    equilibrate once instead of at every matrix update (see :class:`qp_osqp.OsqpQp`).
+    equilibrate once instead of at every matrix update (see :class:`qp_osqp.OsqpQp`);
+    active_set: solve the hard QP first exactly from the previous step's active set (the
+    shifted multipliers of an exact answer, :meth:`MpcController._active_set_solve`), OSQP
+    only when that does not settle.
     """
 
     horizon: int = 10
@@ -205,6 +221,7 @@ class MpcParams:
     formulation: str = "auto"
     backup_solver: bool = True
     static_scaling: bool = False
+    active_set: bool = True
 
 
 
@@ -755,6 +772,8 @@ class MpcProblem:
         self._mu_rows, self._mu_coef = self.coo_r[mu], self.coo[mu]
         assert np.all(self._mu_coef == [-1.0, -1.0, 1.0, 1.0])
         self._ineq = np.arange(self.m) >= nx
+        # a dense copy of A while it is small (condensed h = 1, 2: ~150 x 20)
+        self._A_dense = np.zeros((self.m, self.nz)) if self.m * self.nz <= 8192 else None
 
     def _hinv(self, w: np.ndarray) -> np.ndarray:
         """H^-1 applied to input-ordered rows w (..., nu) (channel by channel)."""
@@ -762,8 +781,9 @@ class MpcProblem:
         t = w.reshape(-1, self.h, self.N * self.d)
         return np.matmul(self._Hch_inv, t).reshape(sh)
 
-    def refine(self, x: np.ndarray, y: np.ndarray, q: np.ndarray, l: np.ndarray,
-               u: np.ndarray, max_passes: int = 6
+    def refine(self, x: np.ndarray | None, y: np.ndarray | None, q: np.ndarray, l: np.ndarray,
+               u: np.ndarray, max_passes: int = 6,
+               guess: tuple[np.ndarray, np.ndarray] | None = None
                ) -> tuple[np.ndarray, np.ndarray, bool] | None:
         """The exact minimiser (z, y) of the hard QP with data (q, l, u) and this step's
         values, by a primal-dual active-set iteration from OSQP's iterate (x, y), or None;
@@ -778,7 +798,10 @@ class MpcProblem:
 
         (mu only where an active row holds it; a free mu goes midway into its interval: it
         has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start:
-        OSQP's own guess (l-active where A z - l < -y, u-active where u - A z < y). Each pass
+        OSQP's own guess (l-active where A z - l < -y, u-active where u - A z < y), or
+        ``guess`` = (l-active, u-active) (m,) masks (x, y unused; the controller's
+        active-set-first solve). Small QPs (m nz <= 8192: the condensed h = 1, 2) read the
+        active rows off a dense copy of A instead of one gather per pass. Each pass
         drops the row whose multiplier has the most wrong sign and adds the violated ones; it
         ends when neither exists (primal and dual feasible, complementary), or gives up after
         ``max_passes`` or on a (nearly) dependent active set (e.g. an agent wedged between two
@@ -797,32 +820,45 @@ class MpcProblem:
         w0, w1 = nx, nx + nu
         coo = self.coo
         ineq = self._ineq
-        az = np.bincount(self.coo_r, weights=coo * x[self.coo_c], minlength=m)
-        lo = ineq & (az - l < -y)
-        hi = ineq & (u - az < y)
+        if guess is None:
+            az = np.bincount(self.coo_r, weights=coo * x[self.coo_c], minlength=m)
+            lo = ineq & (az - l < -y)
+            hi = ineq & (u - az < y)
+        else:
+            lo, hi = ineq & guess[0], ineq & guess[1]
         zf = np.zeros(self.nz)
-        pr, pc, pv = self._P_coo
         if nx:
+            pr, pc, pv = self._P_coo
             zf[:nx] = self._from_channels(self._Phi @ self._to_channels(l[:nx]))  # F
-        g = np.bincount(pr, weights=pv * zf[pc], minlength=self.nz) + q
-        gw = g[w0:w1].copy()
-        if nx:
-            gw += (self._G.T @ self._to_channels(g[:nx])).ravel()
+            g = np.bincount(pr, weights=pv * zf[pc], minlength=self.nz) + q
+            gw = g[w0:w1] + (self._G.T @ self._to_channels(g[:nx])).ravel()
+        else:  # condensed: no states, zf = 0
+            g = q
+            gw = q[w0:w1]
         hg = self._hinv(gw)
         big = 1e6 * max(1.0, float(np.abs(g).max()))
-        pos = np.empty(m, np.intp)
+        Ad = self._A_dense
+        if Ad is not None:  # small QP: the rows of a dense copy of A, no gather per pass
+            Ad[self.coo_r, self.coo_c] = coo
+        else:
+            pos = np.empty(m, np.intp)
+        mu_rows = self._mu_rows
         # offsets whose rows have bounds (the pair in range: all four rows); the others stay 0
-        bounded = np.isfinite(l[self._mu_rows[:, 0]])
-        held = np.zeros(nm, bool)
+        bounded = np.isfinite(l[mu_rows[:, 0]])
+        any_bounded = bool(bounded.any())
+        used = held = np.zeros(0, np.intp)
         first = True  # the start guess is the optimal active set
         for _ in range(max_passes):
             act = lo | hi
             R = np.flatnonzero(act)
             k = len(R)
-            pos[R] = np.arange(k)
-            sel = act[self._row_of]
-            C = np.zeros((k, self.nz))
-            C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
+            if Ad is not None:
+                C = Ad[R]
+            else:
+                pos[R] = np.arange(k)
+                sel = act[self._row_of]
+                C = np.zeros((k, self.nz))
+                C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
             side = hi[R]
             b = np.where(side, u[R], l[R])
             CW = C[:, w0:w1]
@@ -830,15 +866,16 @@ class MpcProblem:
                 ce = np.flatnonzero(C[:, :nx].any(axis=0))  # the few states the rows touch
                 Ce = C[:, ce]
                 CW = CW + Ce @ self._Z[ce]
-                b = b - Ce @ zf[ce]
-            Cm = C[:, w1: w1 + nm]
-            used = np.flatnonzero(Cm.any(axis=0))
+                b -= Ce @ zf[ce]
+            if nm:  # the offsets an active row holds (mu_m sits in the 4 rows of pair m)
+                held = act[mu_rows].any(axis=1)
+                used = np.flatnonzero(held)
             X = self._hinv(CW)  # (k, nu): rows of (H^-1 C_W')'
             ku = len(used)
             if ku:
                 K = np.zeros((k + ku, k + ku))
                 K[:k, :k] = CW @ X.T
-                K[:k, k:] = Cm[:, used]
+                K[:k, k:] = C[:, w1 + used]
                 K[k:, :k] = K[:k, k:].T
                 rhs = np.concatenate([b + CW @ hg, g[w1 + used]])
             else:
@@ -851,31 +888,38 @@ class MpcProblem:
                 return None
             lam = sol[:k]
             z = zf.copy()
-            W = lam @ X - hg
+            W = lam @ X
+            W -= hg
             z[w0:w1] = W
             if nx:
                 z[:nx] += self._from_channels(self._G @ W.reshape(self.h, -1))
-            z[w1 + used] = sol[k:]  # a free mu stays 0 here
-            az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
-            held[:] = False
-            held[used] = True
-            free = np.flatnonzero(bounded & ~held)
-            if len(free):
-                self._place_free_mu(z, az, l, free)
+            if ku:
+                z[w1 + used] = sol[k:]  # a free mu stays 0 here
+            if Ad is not None:
+                az = Ad @ z
+            else:
+                az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
+            if any_bounded:
+                free = np.flatnonzero(bounded & ~held)
+                if len(free):
+                    self._place_free_mu(z, az, l, free)
             slam = np.where(side, -lam, lam)  # >= 0 at the optimum (u-active rows: lam <= 0)
-            wrong = slam < -1e-9 * max(1.0, float(np.abs(lam).max(initial=0.0)))
-            free_rows = ineq & ~act
-            vlo = free_rows & (az < l - 1e-9)
-            vhi = free_rows & (az > u + 1e-9)
-            if not (wrong.any() or vlo.any() or vhi.any()):
+            wrong = k and slam.min() < -1e-9 * max(1.0, float(np.abs(lam).max()))
+            dl = l - az
+            du = az - u
+            viol = np.maximum(dl, du) > 1e-9
+            viol &= ineq ^ act  # the inequality rows not held (act lies within ineq)
+            violated = viol.any()
+            if not (wrong or violated):
                 out = self._refined_duals(z, q, R, lam)
                 return None if out is None else (*out, first)
             first = False
-            if wrong.any():
+            if wrong:
                 worst = R[np.argmin(slam)]
                 lo[worst] = hi[worst] = False
-            lo |= vlo
-            hi |= vhi
+            if violated:
+                lo |= viol & (dl > 1e-9)
+                hi |= viol & (du > 1e-9)
         return None
 
     def _place_free_mu(self, z: np.ndarray, az: np.ndarray, l: np.ndarray, free: np.ndarray
@@ -1366,6 +1410,12 @@ class MpcController(Controller):
         self.lin: Linearisation | None = None
         self._duals: tuple[np.ndarray, Linearisation] | None = None
         self.rebuilds = 0
+        self._exact = False  # the last trusted hard answer was an exact KKT point
+        self._wait = self._backoff = 0  # steps until the active-set guess is tried again
+        self.active_set_hits = self.active_set_tries = 0
+        # sparse form only: the condensed QPs (h <= 3) are small, and OSQP's update and solve
+        # there cost less than the exact passes (measured h = 1: 0.33 vs 0.31 ms per step)
+        self._use_active_set = p.active_set
         self.plan_rechecks = 0  # extra passes because the plan met an obstacle without a row
         self.layout: MpcProblem | None = None
         self._pairs_full = not (p.agent_barriers and model.n_agents > p.all_pairs_max_agents)
@@ -1586,14 +1636,31 @@ class MpcController(Controller):
         y0 = None
         if shifted and self._duals is not None and self.params.dual_warm_start:
             y0 = hard.shift_duals(self._duals[0], self._duals[1], lin)
+        yg = None  # the active-set guess: the previous exact multipliers, shifted
+        if self._exact and self._duals is not None and self._use_active_set and (
+                shifted or (self.params.horizon == 1 and self.plan_step == k - 1)):
+            # (h = 1: no plan to shift, the rows of consecutive steps correspond anyway; with
+            # slot k = obstacle k row for row)
+            if y0 is not None:
+                yg = y0
+            elif self._duals[1].identity_slots and lin.identity_slots and not shifted:
+                yg = self._duals[0]
+            else:
+                yg = hard.shift_duals(self._duals[0], self._duals[1], lin)
         sol = None
         x_now = np.concatenate([p, v], axis=1)
         passes, it, checked = 1 + self.params.relinearize, 0, False
         while True:  # hard QP (the rho = inf exact penalty)
             q = self._fill(hard, k, obs, p, v, vb, lin)
-            x0 = hard.encode(Xc, Uc, lin_c) if it == 0 else None  # after the fill: new R
             t0 = time.perf_counter()
-            self.qp_hard, sol = self._solve(self.qp_hard, hard, q, x0, y0)
+            sol = None
+            if it == 0 and yg is not None:
+                sol = self._active_set_solve(hard, q, yg)
+            if sol is None:
+                x0 = hard.encode(Xc, Uc, lin_c) if it == 0 else None  # after the fill: new R
+                # OSQP's own warm start is stale after active-set steps: the guess's multipliers
+                self.qp_hard, sol = self._solve(self.qp_hard, hard, q, x0,
+                                                y0 if y0 is not None or it else yg)
             solve_time += time.perf_counter() - t0
             iters += sol.iterations
             statuses.append(sol.status)
@@ -1610,6 +1677,7 @@ class MpcController(Controller):
         assert sol is not None
         self.lin = lin
         self._duals = None
+        self._exact = sol.trusted and sol.polished
         if sol.trusted:
             self._duals = (sol.y, lin)
             return self._command(k, hard, sol.x, x_now, iters, solve_time, statuses,
@@ -1641,6 +1709,35 @@ class MpcController(Controller):
             return self._command(k, self.soft, soft_sol.x, x_now, iters, solve_time, statuses,
                                  soft_sol.violation)
         return self._fallback(k, p, v, iters, solve_time, statuses)
+
+    def _active_set_solve(self, lay: MpcProblem, q: np.ndarray, y0: np.ndarray
+                          ) -> QpSolution | None:
+        """The hard QP's exact minimiser from the previous step's active set, or None (then
+        OSQP solves it). The guess: the rows whose shifted multipliers y0 (from an exact
+        answer: polished, refined or this) are non-zero; :meth:`MpcProblem.refine` repairs
+        it (drop the worst wrong-signed row, add the violated ones) and checks the KKT point
+        in the full space; kept only with the recomputed violation of every row <= 1e-6 (the
+        rule for a polished OSQP answer). After a miss the next tries wait 1, 2, 4, .. 16
+        steps (a deadlock changes the active set every step)."""
+        self._wait -= 1
+        if self._wait > 0:
+            return None
+        self.active_set_tries += 1
+        tol = 1e-9 * max(1.0, float(np.abs(y0).max(initial=0.0)))
+        # (a row whose bound is now infinite, out of range, cannot be held)
+        guess = ((y0 < -tol) & (lay.l > -INF), (y0 > tol) & (lay.u < INF))
+        exact = lay.refine(None, None, q, lay.l, lay.u, guess=guess)
+        sol = None
+        if exact is not None:
+            violation = float(lay.row_violations(exact[0]).max(initial=0.0))
+            if violation <= 1e-6:
+                sol = QpSolution(x=exact[0], y=exact[1], status="solved (active set)",
+                                 status_val=0, iterations=0, solve_time=0.0, trusted=True,
+                                 violation=violation, infeasible=False, polished=True)
+                self.active_set_hits += 1
+        self._backoff = 0 if sol is not None else min(max(2 * self._backoff, 1), 16)
+        self._wait = self._backoff + 1 if self._backoff else 0
+        return sol
 
     def _command(self, k: int, lay: MpcProblem, z: np.ndarray, x_now: np.ndarray, iters: int,
                  solve_time: float, statuses: list[str], violation: float,

@@ -12,6 +12,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+try:  # np.einsum's C core: the same function without its ~1 us Python wrapper per call
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - other numpy versions
+    _einsum = np.einsum
+
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import as_points, as_vector, positive, unit_rows
 from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
@@ -39,7 +44,7 @@ def balls_distance_gradient(centers: np.ndarray, radii: np.ndarray, p: np.ndarra
     the direction is undefined) the gradient is the first axis, as in :func:`ball_gradient`.
     """
     diff = p - centers
-    dist = np.sqrt(np.einsum("...d,...d->...", diff, diff))
+    dist = np.sqrt(_einsum("...d,...d->...", diff, diff))
     g = diff / np.maximum(dist, 1e-12)[..., None]
     if dist.size and dist.min() <= 1e-12:
         g[dist <= 1e-12] = np.eye(diff.shape[-1])[0]
@@ -51,8 +56,8 @@ def balls_segment_parameter(centers: np.ndarray, p0: np.ndarray, delta: np.ndarr
     """lam (M, L) in [0, 1]: the point p0 + lam delta of each segment (M rows of p0, delta
     (M, d)) nearest to each ball centre (L, d), lam = clip((c - p0).delta / |delta|^2, 0, 1)
     (0 for a degenerate segment). It minimises the ball's signed distance on the segment."""
-    dd = np.einsum("md,md->m", delta, delta)
-    t = np.einsum("mld,md->ml", centers[None] - p0[:, None], delta)
+    dd = _einsum("md,md->m", delta, delta)
+    t = _einsum("mld,md->ml", centers[None] - p0[:, None], delta)
     lam = t / np.maximum(dd, 1e-300)[:, None]
     return np.minimum(np.maximum(lam, 0.0), 1.0)
 
