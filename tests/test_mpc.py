@@ -26,6 +26,7 @@ from mjformation.controllers.mpc import (
 from mjformation.controllers.mpc_thesis import MpcThesisController
 from mjformation.controllers.qp_barriers import (
     Braking,
+    ObstacleTable,
     braking_lookahead,
     ray_braking,
     segment_closest,
@@ -617,3 +618,48 @@ def test_nlp_is_exact_and_no_worse_than_tangent_planes(nlp_scene):
             compared += 1
         p, v = exact_next(m, p, v, cmd.u)
     assert compared > 0
+
+
+@pytest.mark.parametrize("h", [1, 3])
+def test_plan_check_shortcut_only_skips_checks_that_pass(h):
+    """The plan check's shortcut (:meth:`MpcController._rows_imply_clear`: the rows of an
+    exact answer and the 1-Lipschitz bound for rows out of range) answers True only where the
+    full check (every obstacle and pair queried at the plan) answers True too, and it
+    declines a large violation or a displacement beyond the range."""
+    m, obstacles, ref, p, v = obstacle_scene()
+    p = np.array([[0.3, -0.1], [0.25, 0.65]])
+    v = np.array([[1.5, 0.1], [1.4, -0.3]])
+    ctrl = MpcController({"horizon": h})
+    ctrl.reset(static_setup(m, ref, obstacles))
+    shortcut = ctrl._rows_imply_clear
+    seen = []
+
+    def checked(X, lin, tau, violation):
+        ok = shortcut(X, lin, tau, violation)
+        if ok:
+            assert MpcController._plan_clear(ctrl, X, lin, tau, None)
+            assert not shortcut(X, lin, tau, 1e-5)  # the violation bound is required
+            far = X.copy()
+            far[:, :, :2] += ctrl.params.obstacle_range  # beyond the Lipschitz bound
+            assert not shortcut(far, lin, tau, violation)
+        seen.append(ok)
+        return ok
+
+    ctrl._rows_imply_clear = checked
+    for k in range(30):
+        cmd = ctrl(Observation(k, k * m.dt, p, v, ref, tuple(obstacles)))
+        assert cmd.info.status == "solved"
+        p, v = exact_next(m, p, v, cmd.u)
+    assert sum(seen) >= 10
+
+
+def test_barrier_values_are_the_halfspace_values():
+    """ObstacleTable.barrier_values (distance-only kernels) equals the first output of
+    halfspaces bit for bit: balls alone (one group) and a sphere with a box (two groups)."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-2.0, 5.0, (40, 2))
+    for obs in ([Sphere("s", [1.5, 0.05], 0.5, margin=0.1), Sphere("t", [0.0, 1.0], 0.3)],
+                obstacle_scene()[1]):
+        table = ObstacleTable.build(obs, 2, 0.1)
+        h_full, _ = table.halfspaces(pts)
+        assert np.array_equal(table.barrier_values(pts), h_full)

@@ -150,6 +150,10 @@ from mjformation.controllers.qp_osqp import (
     osqp_settings,
 )
 
+# the ufuncs' reductions called directly: ndarray.max / .min / .any add a Python wrapper of
+# ~0.5-1 us per call (the same results; ~15 such calls per MPC step)
+_amax, _amin, _any = np.maximum.reduce, np.minimum.reduce, np.logical_or.reduce
+
 INF = np.inf
 TERMINAL_COSTS = ("stage", "lqr")
 FORMULATIONS = ("auto", "sparse", "condensed")
@@ -475,6 +479,7 @@ class MpcProblem:
         self.t_sign = np.array([1.0, 1.0, -1.0, -1.0])
         self.t_look = np.array([0.0, 1.0, 0.0, 1.0])
         self.t_sign4, self.t_look4 = self.t_sign[:, None], self.t_look[:, None]
+        self.t_signlook4 = self.t_sign4 * self.t_look4  # (factors 0, +-1: exact products)
         I, J = self.pairs.I[: self.M], self.pairs.J[: self.M]
         self.t_agent = np.stack([I, I, J, J])
         self.pair_ij = np.stack([I, J])  # (2, M)
@@ -598,11 +603,11 @@ class MpcProblem:
         ta = self.t_look4 * lin.tau[self.t_agent]  # (4, M): a_k tau of the row's agent
         self._write_terminal_pair_values(nh, ta)
         # l = c/2 - n'(x_I - x_J)/2 - sign a tau n'x_v(agent) (the mu shift s_m included)
-        half = 0.5 * einsum("md,md->m", nh, xp[I] - xp[J])
+        D = self.pair_diff  # (D @ xp = xp[I] - xp[J] bit for bit: entries 0, +-1)
+        half = 0.5 * einsum("md,md->m", nh, D @ xp if D is not None else xp[I] - xp[J])
         nv = einsum("kmd,md->km", xv[self.t_agent], nh)
         lt = 0.5 * self.c_pair - half - self.t_sign4 * ta * nv
-        np.copyto(self.l_t, lt)
-        np.copyto(self.l_t, -INF, where=~act[None, :])
+        np.copyto(self.l_t, np.where(act, lt, -INF))
 
     def _write_terminal_pair_values(self, nh: np.ndarray, ta: np.ndarray) -> None:
         """The entries of the terminal pair rows: sign_k n on p_h, sign_k a_k tau n on v_h."""
@@ -774,9 +779,20 @@ class MpcProblem:
         self._ineq = np.arange(self.m) >= nx
         # a dense copy of A while it is small (condensed h = 1, 2: ~150 x 20)
         self._A_dense = np.zeros((self.m, self.nz)) if self.m * self.nz <= 8192 else None
+        # the dense copy is filled with one flat put (the pattern has no duplicate entries)
+        self._A_flat = self.coo_r * self.nz + self.coo_c
+        # ... and its stationarity check uses the dense P (only the check's rounding differs)
+        self._P_dense = Pf.toarray() if self._A_dense is not None else None
+        # the rows holding the offsets lie in one block: one test says no offset is held
+        self._mu_span = ((int(self._mu_rows.min()), int(self._mu_rows.max()) + 1) if nm
+                         else (0, 0))
+        # h = 1: H^-1 is one number per channel (a scalar product, the same bits as matmul)
+        self._hinv_scalar = float(self._Hch_inv[0, 0]) if h == 1 else None
 
     def _hinv(self, w: np.ndarray) -> np.ndarray:
         """H^-1 applied to input-ordered rows w (..., nu) (channel by channel)."""
+        if self._hinv_scalar is not None:
+            return self._hinv_scalar * w
         sh = w.shape
         t = w.reshape(-1, self.h, self.N * self.d)
         return np.matmul(self._Hch_inv, t).reshape(sh)
@@ -800,8 +816,9 @@ class MpcProblem:
         has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start:
         OSQP's own guess (l-active where A z - l < -y, u-active where u - A z < y), or
         ``guess`` = (l-active, u-active) (m,) masks (x, y unused; the controller's
-        active-set-first solve). Small QPs (m nz <= 8192: the condensed h = 1, 2) read the
-        active rows off a dense copy of A instead of one gather per pass. Each pass
+        active-set-first solve; refine may modify them). Small QPs (m nz <= 8192: the
+        condensed h = 1, 2) read the active rows off a dense copy of A instead of one gather
+        per pass. Each pass
         drops the row whose multiplier has the most wrong sign and adds the violated ones; it
         ends when neither exists (primal and dual feasible, complementary), or gives up after
         ``max_passes`` or on a (nearly) dependent active set (e.g. an agent wedged between two
@@ -824,8 +841,10 @@ class MpcProblem:
             az = np.bincount(self.coo_r, weights=coo * x[self.coo_c], minlength=m)
             lo = ineq & (az - l < -y)
             hi = ineq & (u - az < y)
-        else:
+        elif nx:
             lo, hi = ineq & guess[0], ineq & guess[1]
+        else:  # condensed: every row is an inequality (the masks are taken over, not copied)
+            lo, hi = guess
         zf = np.zeros(self.nz)
         if nx:
             pr, pc, pv = self._P_coo
@@ -836,21 +855,24 @@ class MpcProblem:
             g = q
             gw = q[w0:w1]
         hg = self._hinv(gw)
-        big = 1e6 * max(1.0, float(np.abs(g).max()))
+        big = None  # 1e6 max(1, |g|_inf), only needed when the solution exceeds 1e6
         Ad = self._A_dense
         if Ad is not None:  # small QP: the rows of a dense copy of A, no gather per pass
-            Ad[self.coo_r, self.coo_c] = coo
+            Ad.put(self._A_flat, coo)
         else:
             pos = np.empty(m, np.intp)
         mu_rows = self._mu_rows
+        mu_a, mu_b = self._mu_span
         # offsets whose rows have bounds (the pair in range: all four rows); the others stay 0
         bounded = np.isfinite(l[mu_rows[:, 0]])
-        any_bounded = bool(bounded.any())
+        free_all = bounded.nonzero()[0]  # the free offsets while no active row holds one
+        any_bounded = len(free_all) > 0
+        no_held = np.zeros(nm, bool)
         used = held = np.zeros(0, np.intp)
         first = True  # the start guess is the optimal active set
         for _ in range(max_passes):
             act = lo | hi
-            R = np.flatnonzero(act)
+            R = act.nonzero()[0]
             k = len(R)
             if Ad is not None:
                 C = Ad[R]
@@ -860,7 +882,7 @@ class MpcProblem:
                 C = np.zeros((k, self.nz))
                 C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
             side = hi[R]
-            b = np.where(side, u[R], l[R])
+            b = np.where(hi, u, l)[R]
             CW = C[:, w0:w1]
             if nx:
                 ce = np.flatnonzero(C[:, :nx].any(axis=0))  # the few states the rows touch
@@ -868,8 +890,11 @@ class MpcProblem:
                 CW = CW + Ce @ self._Z[ce]
                 b -= Ce @ zf[ce]
             if nm:  # the offsets an active row holds (mu_m sits in the 4 rows of pair m)
-                held = act[mu_rows].any(axis=1)
-                used = np.flatnonzero(held)
+                if _any(act[mu_a:mu_b]):
+                    held = act[mu_rows].any(axis=1)
+                    used = held.nonzero()[0]
+                else:
+                    held, used = no_held, used[:0]
             X = self._hinv(CW)  # (k, nu): rows of (H^-1 C_W')'
             ku = len(used)
             if ku:
@@ -882,12 +907,15 @@ class MpcProblem:
                 K, rhs = CW @ X.T, b + CW @ hg
             # LAPACK's LU directly: a third of np.linalg.solve's overhead
             sol, info = _dgesv(K, rhs)[2:] if k + ku else (rhs, 0)
-            if info != 0 or not np.abs(sol).max(initial=0.0) <= big:
+            smax = _amax(np.abs(sol), initial=0.0)
+            if not smax <= 1e6 and big is None:
+                big = 1e6 * max(1.0, float(np.abs(g).max()))
+            if info != 0 or not (smax <= 1e6 or smax <= big):
                 # a (nearly) dependent active set (e.g. an agent wedged between obstacles:
                 # more active rows than inputs): left to ADMM and the interior-point backup
                 return None
             lam = sol[:k]
-            z = zf.copy()
+            z = zf.copy() if nx else np.zeros(self.nz)  # (condensed: zf = 0)
             W = lam @ X
             W -= hg
             z[w0:w1] = W
@@ -900,18 +928,19 @@ class MpcProblem:
             else:
                 az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
             if any_bounded:
-                free = np.flatnonzero(bounded & ~held)
+                free = free_all if held is no_held else np.flatnonzero(bounded & ~held)
                 if len(free):
                     self._place_free_mu(z, az, l, free)
             slam = np.where(side, -lam, lam)  # >= 0 at the optimum (u-active rows: lam <= 0)
-            wrong = k and slam.min() < -1e-9 * max(1.0, float(np.abs(lam).max()))
+            smin = _amin(slam) if k else 0.0
+            wrong = k and smin < 0.0 and smin < -1e-9 * max(1.0, float(np.abs(lam).max()))
             dl = l - az
             du = az - u
             viol = np.maximum(dl, du) > 1e-9
             viol &= ineq ^ act  # the inequality rows not held (act lies within ineq)
-            violated = viol.any()
+            violated = _any(viol)
             if not (wrong or violated):
-                out = self._refined_duals(z, q, R, lam)
+                out = self._refined_duals(z, q, R, lam, C if Ad is not None else None)
                 return None if out is None else (*out, first)
             first = False
             if wrong:
@@ -934,15 +963,26 @@ class MpcProblem:
         z[self.nx + self.nu + free] = mid
         az[rows] += self._mu_coef[free] * mid[:, None]
 
-    def _refined_duals(self, z: np.ndarray, q: np.ndarray, R: np.ndarray, lam: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray] | None:
+    def _refined_duals(self, z: np.ndarray, q: np.ndarray, R: np.ndarray, lam: np.ndarray,
+                       C: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
         """(z, y) in OSQP's sign convention (P z + q + A'y = 0; y <= 0 on l-active rows):
         y = -lam on the active rows R, the dynamics multipliers from the state columns
         (M_E' y_dyn = -(P z + q + A_R' y_R)_E, per channel with Phi'), and None unless the
-        whole stationarity residual is below 1e-7 of its largest term."""
+        whole stationarity residual is below 1e-7 of its largest term. C (k, nz): the active
+        rows from the dense copy of A (small condensed QPs: no states; dense products instead
+        of the COO sums, which changes only the rounding of the check)."""
         nx = self.nx
         y = np.zeros(self.m)
         y[R] = -lam
+        if C is not None and not nx:
+            ga = np.empty((2, self.nz))  # [P z + q; A'y]
+            np.matmul(self._P_dense, z, out=ga[0])
+            ga[0] += q
+            np.matmul(y[R], C, out=ga[1])
+            scale = max(1.0, float(_amax(np.abs(ga), axis=None)))
+            if _amax(np.abs(ga[0] + ga[1])) > 1e-7 * scale:
+                return None
+            return z, y
         pr, pc, pv = self._P_coo
         grad = np.bincount(pr, weights=pv * z[pc], minlength=self.nz) + q
         aty = np.bincount(self.coo_c, weights=self.coo * y[self.coo_r], minlength=self.nz)
@@ -1106,6 +1146,15 @@ class CondensedMpcProblem(MpcProblem):
         self.F = np.zeros((h, N, 2 * d))  # free response of the error state, steps 1..h
         self.tau = np.zeros(N)
         self._ed = np.zeros((2 + 2 * h, Nd))  # [e0; delta_0 .. delta_{h-1}] per axis
+        # views of the per-step buffers, made once (a view costs ~0.3 us; ~20 per step)
+        R, F, ed = self.R, self.F, self._ed
+        dl = ed[2:].reshape(h, 2, N, d)
+        e0 = ed[:2].reshape(2, N, d)
+        self._v = dict(
+            Rp=R[:, :, :d], Rv=R[:, :, d:], Rp0=R[:-1, :, :d], Rv0=R[:-1, :, d:],
+            Rp1=R[1:, :, :d], Rv1=R[1:, :, d:], R1=R[1:], rp_now=R[0, :, :d], rv_now=R[0, :, d:],
+            dl0=dl[:, 0], dl1=dl[:, 1], e00=e0[0], e01=e0[1], Fv=F[:, :, d:],
+            F4=F.reshape(h, N, 2, d))  # (+ q_u, the inputs' part of q, in _cost)
 
     def si(self, j: Any, i: Any) -> Any:
         return self.nu + self.n_m + (j - 1) * self.N + i
@@ -1134,21 +1183,20 @@ class CondensedMpcProblem(MpcProblem):
         self.P = sp.triu(sp.block_diag(blocks, format="csc"), format="csc")
         self.q = np.zeros(self.nz)
         self.q[self.nu + self.n_m:] = self.params.slack_weight
+        self._v["q_u"] = self.q[: self.nu].reshape(h, Nd)
 
     def set_reference(self, r_p: np.ndarray, r_v: np.ndarray, a: np.ndarray | None
                       ) -> np.ndarray:
-        d, h, N = self.d, self.h, self.N
-        R, A = self.R, self.a
-        R[:, :, :d] = r_p
-        R[:, :, d:] = r_v
+        A, v = self.a, self._v
+        v["Rp"][...] = r_p
+        v["Rv"][...] = r_v
         if a is None:
             A[:] = 0.0
         else:
             A[:] = a
         # delta_t (2, Nd) per step into the stacked [e0; delta] buffer
-        dl = self._ed[2:].reshape(h, 2, N, d)
-        dl[:, 0] = R[:-1, :, :d] + self.a01 * R[:-1, :, d:] + self.b0 * A - R[1:, :, :d]
-        dl[:, 1] = self.a11 * R[:-1, :, d:] + self.b1 * A - R[1:, :, d:]
+        v["dl0"][...] = v["Rp0"] + self.a01 * v["Rv0"] + self.b0 * A - v["Rp1"]
+        v["dl1"][...] = self.a11 * v["Rv0"] + self.b1 * A - v["Rv1"]
         umax = self.model.max_input
         np.subtract(-umax, A, out=self.l_ub)
         np.subtract(umax, A, out=self.u_ub)
@@ -1157,20 +1205,18 @@ class CondensedMpcProblem(MpcProblem):
     def set_state(self, p: np.ndarray, v: np.ndarray, vb: np.ndarray | None = None,
                   tau: np.ndarray | None = None) -> None:
         d, h, N = self.d, self.h, self.N
-        R = self.R
-        e0 = self._ed[:2].reshape(2, N, d)
-        np.subtract(p, R[0, :, :d], out=e0[0])
-        np.subtract(v, R[0, :, d:], out=e0[1])
+        w = self._v
+        np.subtract(p, w["rp_now"], out=w["e00"])
+        np.subtract(v, w["rv_now"], out=w["e01"])
         Ff = self.Phi @ self._ed  # (2h, Nd)
-        F = Ff.reshape(h, 2, N, d)
-        self.F[:, :, :d] = F[:, 0]
-        self.F[:, :, d:] = F[:, 1]
+        # F (h, N, 2d) <- Ff rows (j, p / v): one strided copy
+        w["F4"][...] = Ff.reshape(h, 2, N, d).transpose(0, 2, 1, 3)
         q = self.q
-        np.matmul(self._grad, Ff, out=q[: self.nu].reshape(h, N * d))
+        np.matmul(self._grad, Ff, out=w["q_u"])
         if not self.params.feedforward and np.any(self.a):
             q[: self.nu] += 2.0 * self.wu * self.a.ravel()
         vb = self.velocity_bounds(v) if vb is None else vb
-        off = R[1:, :, d:] + self.F[:, :, d:]
+        off = w["Rv1"] + w["Fv"]
         np.subtract(vb, off, out=self.u_vb)
         np.subtract(-vb, off, out=self.l_vb)
         self.tau = self.braking.lookahead(vb[h - 1].max(axis=1)) if tau is None else tau
@@ -1186,6 +1232,7 @@ class CondensedMpcProblem(MpcProblem):
         if self.n_q:
             tq = self._oq_c % h
             self._oq_base, self._oq_slope = gph[tq], gv[tq]
+            self._b0_h1 = float(self._oq_base[0])  # h = 1: the point rows' coefficient b0
             self._oq_agent = self._oq_c // h
         if self.n_t:
             sign = self.t_sign[self._pt_k]
@@ -1197,7 +1244,7 @@ class CondensedMpcProblem(MpcProblem):
         d, h, K, M = self.d, self.h, self.K, self.M
         if not hasattr(self, "_on_coef"):
             self._coefficient_tables()
-        X = self.R[1:] + self.F  # the plan at W = 0: states the rows are shifted by
+        X = self._v["R1"] + self.F  # the plan at W = 0: states the rows are shifted by
         xp = X[:, :, :d]
         coo = self.coo
         tau = lin.tau
@@ -1205,30 +1252,32 @@ class CondensedMpcProblem(MpcProblem):
             n, b, act = lin.obstacle_normal, lin.obstacle_offset, lin.obstacle_active
             nf = n.reshape(-1)
             np.multiply(nf[self._on_n], self._on_coef, out=coo[self.v_on])
-            np.copyto(self.l_o, b - einsum("jikd,jid->jik", n, xp))
-            np.copyto(self.l_o, -INF, where=~act)
+            inact = ~act
+            np.subtract(b, einsum("jikd,jid->jik", n, xp), out=self.l_o)
+            np.copyto(self.l_o, -INF, where=inact)
             if self.n_q:
                 cq = self._oq_base + self._oq_slope * tau[self._oq_agent]
                 np.multiply(nf[self._oq_n], cq, out=coo[self.v_oq])
                 xq = xp[h - 1] + tau[:, None] * X[h - 1, :, d:]
-                np.copyto(self.l_q, b[h - 1] - einsum("ikd,id->ik", n[h - 1], xq))
-                np.copyto(self.l_q, -INF, where=~act[h - 1])
+                np.subtract(b[h - 1], einsum("ikd,id->ik", n[h - 1], xq), out=self.l_q)
+                np.copyto(self.l_q, -INF, where=inact[h - 1])
                 if h == 1 and not self.n_s:
-                    self._drop_implied_rows(tau)
+                    self._drop_implied_rows(tau, cq)
         if M:
             n, act = lin.pair_normal, lin.pair_active
             I, J = self.pairs.I[:M], self.pairs.J[:M]
             hp = self.hp
             nf = n.reshape(-1)
             self._nf_pair, self._tau = nf, tau
-            np.multiply(nf[self._pn_n], self._pn_coef, out=coo[self.v_pn])
-            rd = xp[:hp, I] - xp[:hp, J]
-            np.copyto(self.l_p, self.c_pair - einsum("jmd,jmd->jm", n[:hp], rd))
-            np.copyto(self.l_p, -INF, where=~act[:hp])
+            if hp:  # (h = 1 with the terminal rows: no pair point rows)
+                np.multiply(nf[self._pn_n], self._pn_coef, out=coo[self.v_pn])
+                rd = xp[:hp, I] - xp[:hp, J]
+                np.copyto(self.l_p, self.c_pair - einsum("jmd,jmd->jm", n[:hp], rd))
+                np.copyto(self.l_p, -INF, where=~act[:hp])
             if self.n_t:
                 self._terminal_pairs(lin, xp[h - 1], X[h - 1, :, d:])
 
-    def _drop_implied_rows(self, tau: np.ndarray) -> None:
+    def _drop_implied_rows(self, tau: np.ndarray, cq: np.ndarray | None = None) -> None:
         """Hard QP, h = 1: slot s's point row b0 n'W >= l_o and look-ahead row
         (b0 + tau b1) n'W >= l_q have the same normal on the one input W_0, so the one with
         the larger l / coefficient implies the other, which gets l = -inf (the same feasible
@@ -1236,10 +1285,27 @@ class CondensedMpcProblem(MpcProblem):
         parallel active rows make the KKT system singular (OSQP's polishing and
         :meth:`refine` fail on it and ADMM stalls)."""
         lo, lq = self.l_o[0], self.l_q
-        cq = (self._oq_base + self._oq_slope * tau[self._oq_agent]).reshape(self.N, self.K, -1)
-        q_first = lq / cq[:, :, 0] > lo / self._oq_base[0]
+        if cq is None:  # (set_rows passes the look-ahead coefficients it wrote)
+            cq = self._oq_base + self._oq_slope * tau[self._oq_agent]
+        cq = cq.reshape(self.N, self.K, -1)
+        q_first = lq / cq[:, :, 0] > lo / self._b0_h1
         np.copyto(lo, -INF, where=q_first)
         np.copyto(lq, -INF, where=~q_first)
+
+    def _terminal_pairs(self, lin: Linearisation, xp: np.ndarray, xv: np.ndarray) -> None:
+        """:meth:`MpcProblem._terminal_pairs` with the same numbers and fewer calls: the
+        entries from the coefficient tables, sign_k a_k tau as one product (sign and switch
+        are 0, +-1, so the products are exact and the bits those of the base method)."""
+        M, h = self.M, self.h
+        nh, act = lin.pair_normal[h - 1], lin.pair_active[h - 1]
+        ct = self._pt_base + self._pt_slope * self._tau[self._pt_agent]
+        np.multiply(self._nf_pair[self._pt_n], ct, out=self.coo[self.v_pt])
+        D = self.pair_diff
+        I, J = self.pairs.I[:M], self.pairs.J[:M]
+        half = 0.5 * einsum("md,md->m", nh, D @ xp if D is not None else xp[I] - xp[J])
+        nv = einsum("kmd,md->km", xv[self.t_agent], nh)
+        lt = 0.5 * self.c_pair - half - (self.t_signlook4 * lin.tau[self.t_agent]) * nv
+        np.copyto(self.l_t, np.where(act, lt, -INF))
 
     def _write_terminal_pair_values(self, nh: np.ndarray, ta: np.ndarray) -> None:
         ct = self._pt_base + self._pt_slope * self._tau[self._pt_agent]
@@ -1248,11 +1314,12 @@ class CondensedMpcProblem(MpcProblem):
     def split(self, z: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h, N, d = self.h, self.N, self.d
         W = z[: self.nu].reshape(h, N * d)
-        E = (self.Gfull @ W).reshape(h, 2, N, d)
+        # E (h, 2, N, d) -> (h, N, 2d): the same element-wise sums as per half, in two calls
+        E = (self.Gfull @ W).reshape(h, 2, N, d).transpose(0, 2, 1, 3).reshape(h, N, 2 * d)
         X = np.empty((h + 1, N, 2 * d))
         X[0] = x0
-        X[1:, :, :d] = E[:, 0] + self.F[:, :, :d] + self.R[1:, :, :d]
-        X[1:, :, d:] = E[:, 1] + self.F[:, :, d:] + self.R[1:, :, d:]
+        np.add(E, self.F, out=X[1:])
+        X[1:] += self._v["R1"]
         U = W.reshape(h, N, d) + self.a
         return X, U, z[self.nu + self.n_m:]
 
@@ -1400,6 +1467,10 @@ class MpcController(Controller):
         self.table = ObstacleTable.build(setup.obstacles if p.obstacles else (),
                                          model.dim, model.radius, p.backoff)
         self._obstacles_ref: Any = setup.obstacles
+        # exact signed-distance kernels (1-Lipschitz, supporting tangent planes): the plan
+        # check's shortcut relies on both (:meth:`_rows_imply_clear`)
+        batch = self.table.batch
+        self._exact_kinds = batch is None or "other" not in batch.kinds
         cap = p.max_iter if (p.backup_solver and BACKUP_AVAILABLE) else p.max_iter_alone
         self.settings = osqp_settings(eps_abs=p.eps, eps_rel=p.eps, max_iter=cap,
                                       rho=p.rho, adaptive_rho=p.adaptive_rho,
@@ -1459,6 +1530,12 @@ class MpcController(Controller):
             U[: h - 1] = Up[1:]
             X[h - 1], U[h - 1] = self._brake(Xp[h])
             return X, U, True
+        if h == 1:  # one braking step written in place (the same expressions as _brake)
+            u, c1, c2 = self.braking.brake(v)
+            np.add(p, c1[:, None] * v, out=X[0, :, :d])
+            np.multiply(c2[:, None], v, out=X[0, :, d:])
+            U[0] = u
+            return X, U, False
         x = np.concatenate([p, v], axis=1)
         for j in range(h):
             x, U[j] = self._brake(x)
@@ -1495,8 +1572,8 @@ class MpcController(Controller):
                 if T:
                     Ht = H[(h - 1) * N:]
                     hq = Ht + einsum("nld,nd->nl", Nn[(h - 1) * N:], dq)
-                    need = (hq < 0.0) & (Ht >= 0.0)
-                    if need.any():
+                    below = hq < 0.0  # (mostly none: then no segment query, one call less)
+                    if _any(below, axis=None) and _any(need := below & (Ht >= 0.0), axis=None):
                         hs, ns, sp_ = table.segment_halfspaces(P[h - 1], P[h - 1] + dq)
                         bs = einsum("nld,nld->nl", ns, sp_) - hs
                         Ht[need] = hs[need]
@@ -1524,13 +1601,12 @@ class MpcController(Controller):
             dist = dist.reshape(h, M)
             if T:
                 nh, dh = n[h - 1], dist[h - 1]
-                wi = einsum("md,md->m", nh, dq[I])
-                wj = einsum("md,md->m", nh, dq[J])
+                wi, wj = einsum("kmd,md->km", dq[lay.pair_ij], nh)
                 # the smallest n . x over the vertices of S_I - S_J
                 low = dh + np.minimum(wi, 0.0) - np.maximum(wj, 0.0)
                 c = lay.c_pair
-                need = (low < c) & (dh >= c)
-                if need.any():
+                below = low < c
+                if _any(below) and _any(need := below & (dh >= c)):
                     a0, b0 = P[h - 1, I], P[h - 1, J]
                     s_, t_ = segment_closest(a0, a0 + dq[I], b0, b0 + dq[J])
                     ds = (a0 + s_[:, None] * dq[I]) - (b0 + t_[:, None] * dq[J])
@@ -1541,11 +1617,16 @@ class MpcController(Controller):
             pa = dist - lay.c_pair <= prm.pair_range
         return Linearisation(pair_normal=pn, pair_active=pa, p_bar=P, tau=tau, **obs)
 
-    def _plan_clear(self, X: np.ndarray, lin: Linearisation, tau: np.ndarray) -> bool:
+    def _plan_clear(self, X: np.ndarray, lin: Linearisation, tau: np.ndarray,
+                    violation: float | None = None) -> bool:
         """Whether the plan X (h, N, 2d) clears every inflated obstacle and pair at its
         positions and terminal look-ahead points, also those that had no active row (beyond
         range or slots where it was linearised; the rows guarantee the rest). A plan that
-        fails is re-linearised once, so the next candidate is feasible."""
+        fails is re-linearised once, so the next candidate is feasible. violation: the
+        recomputed worst row violation of the answer X came from (:meth:`_rows_imply_clear`
+        may then answer without the queries)."""
+        if violation is not None and self._rows_imply_clear(X, lin, tau, violation):
+            return True
         lay = self.hard
         h, N, d, M = self.params.horizon, self.model.n_agents, self.model.dim, lay.M
         P = X[:, :, :d]
@@ -1554,7 +1635,7 @@ class MpcController(Controller):
             pts = np.concatenate([P.reshape(h * N, d), P[h - 1] + tau[:, None] * X[h - 1, :, d:]])
             if self.table.moving:
                 return True  # the braking argument does not cover moving obstacles anyway
-            H, _ = self.table.halfspaces(pts)
+            H = self.table.barrier_values(pts)  # (the values only: no normals needed)
             if H.min() < tol:
                 return False
         if M and lin.pair_active is not None and not lin.pair_active.all():
@@ -1564,6 +1645,44 @@ class MpcController(Controller):
             if np.sqrt(einsum("jmd,jmd->jm", diff, diff)).min() - lay.c_pair < tol:
                 return False
         return True
+
+    def _rows_imply_clear(self, X: np.ndarray, lin: Linearisation, tau: np.ndarray,
+                          violation: float) -> bool:
+        """True only when :meth:`_plan_clear` is sure to answer True for the plan X of an
+        (almost) exact answer, so its queries can be skipped (False: run them).
+
+        Obstacles (slot k = obstacle k, static): an active row (n, b) is a supporting plane
+        of the convex barrier, H(x) >= n'x - b, and the row value *is* n'x - b [units] at the
+        plan point or look-ahead point, so H >= -violation there (h = 1 with an implied row
+        dropped: >= -violation (b0 + tau b1) / b0, the parallel rows' coefficient ratio). An
+        inactive row has H(p_bar) > obstacle_range at its linearisation point (also at step
+        h, where the segment value is at most the point value), and H is 1-Lipschitz, so
+        H >= obstacle_range - |x - p_bar| at the plan's point x. Pairs likewise: the active
+        pair and terminal rows give |p_I - p_J| >= c - 2 violation, an inactive pair has
+        |p_I - p_J| - c > pair_range - |dp_I| - |dp_J|. With every displacement |x - p_bar|
+        (points of steps 1..h and look-ahead points against p_bar of step h) below
+        obstacle_range and pair_range / 2, and the violation bound below 1e-7 (the check's
+        tolerance is 1e-6), every value the check computes is >= its tolerance. Only for
+        balls, boxes and cylinders (exact signed distances; other shapes' planes come from
+        their own ``halfspace``) and with the terminal look-ahead rows.
+        """
+        lay, prm = self.hard, self.params
+        if lay.K and not (lin.identity_slots and lay.n_q and self._exact_kinds):
+            return False  # (no look-ahead rows: the check's look-ahead points have none)
+        if self.table.moving:
+            return False
+        h, d = prm.horizon, self.model.dim
+        ratio = 1.0 + float(_amax(tau, initial=0.0)) * lay.b1 / lay.b0 if h == 1 else 1.0
+        if not violation * ratio <= 1e-7:
+            return False
+        dx = np.empty((h + 1,) + lin.p_bar.shape[1:])
+        np.subtract(X[:, :, :d], lin.p_bar, out=dx[:h])
+        np.multiply(tau[:, None], X[h - 1, :, d:], out=dx[h])
+        dx[h] += dx[h - 1]  # q_h - p_bar_h = (p_h - p_bar_h) + tau v_h
+        reach = float(_amax(np.abs(dx), axis=None)) * np.sqrt(d)  # >= every |x - p_bar|
+        limit = min(prm.obstacle_range if lay.K else INF, 0.5 * prm.pair_range if lay.M
+                    else INF)
+        return bool(reach < limit)
 
     def _moving_planes(self, P: np.ndarray, q_h: np.ndarray, T: bool
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1630,7 +1749,7 @@ class MpcController(Controller):
         hard = self.hard
         Xc, Uc, shifted = self.candidate(k, p, v)
         vb = hard.velocity_bounds(v)
-        tau = self.braking.lookahead(vb[-1].max(axis=1))
+        tau = self.braking.lookahead(_amax(vb[-1], axis=1))
         lin = lin_c = self.linearise(Xc, tau)
         iters, solve_time, statuses = 0, 0.0, []
         y0 = None
@@ -1669,7 +1788,8 @@ class MpcController(Controller):
                 break
             X, _U, _S = hard.split(sol.x, x_now)
             if it >= passes:
-                if checked or self._plan_clear(X[1:], lin, tau):
+                if checked or self._plan_clear(X[1:], lin, tau,
+                                               sol.violation if sol.polished else None):
                     break
                 checked = True  # the plan meets an obstacle / pair without a row: once more
                 self.plan_rechecks += 1
@@ -1723,13 +1843,13 @@ class MpcController(Controller):
         if self._wait > 0:
             return None
         self.active_set_tries += 1
-        tol = 1e-9 * max(1.0, float(np.abs(y0).max(initial=0.0)))
+        tol = 1e-9 * max(1.0, float(_amax(np.abs(y0), initial=0.0)))
         # (a row whose bound is now infinite, out of range, cannot be held)
         guess = ((y0 < -tol) & (lay.l > -INF), (y0 > tol) & (lay.u < INF))
         exact = lay.refine(None, None, q, lay.l, lay.u, guess=guess)
         sol = None
         if exact is not None:
-            violation = float(lay.row_violations(exact[0]).max(initial=0.0))
+            violation = float(_amax(lay.row_violations(exact[0]), initial=0.0))
             if violation <= 1e-6:
                 sol = QpSolution(x=exact[0], y=exact[1], status="solved (active set)",
                                  status_val=0, iterations=0, solve_time=0.0, trusted=True,
@@ -1748,7 +1868,7 @@ class MpcController(Controller):
         self.layout = lay
         self.plan = (X, U)
         self.plan_step = k
-        slack = float(slacks.max(initial=0.0))
+        slack = float(_amax(slacks, initial=0.0))
         umax = self.model.max_input
         u = np.minimum(np.maximum(U[0], -umax), umax)
         relaxed = slack > self.params.slack_tolerance

@@ -115,6 +115,12 @@ class ObstacleTable:
         sd, n = self.batch.distance_gradient(points)
         return sd - self.inflate, n
 
+    def barrier_values(self, points: np.ndarray) -> np.ndarray:
+        """h (M, L) = sd - rho_o of every obstacle at points (M, d): the first output of
+        :meth:`halfspaces` (the same bits) without the normals."""
+        assert self.batch is not None
+        return self.batch.signed_distance(points) - self.inflate
+
     def segment_halfspaces(self, p0: np.ndarray, p1: np.ndarray
                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Separating half-spaces of the segments [p0_m, p1_m] (M, d) from every inflated
@@ -189,7 +195,7 @@ class Braking:
 
     def brake(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(u, c1, c2) of :func:`ray_braking` for velocities v (..., d)."""
-        w = np.abs(v).max(axis=-1)
+        w = np.maximum.reduce(np.abs(v), axis=-1)
         beta = np.minimum(self.a / np.maximum(w, 1e-300), self.beta_max)
         return -beta[..., None] * v, self.a01 - self.b0 * beta, self.a11 - self.b1 * beta
 
@@ -256,7 +262,7 @@ def unit_pairs(diff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(unit rows (M, d), norms (M,)) of diff (M, d); a zero row gets the first axis."""
     dist = np.sqrt(einsum("md,md->m", diff, diff))
     n = diff / np.maximum(dist, 1e-12)[:, None]
-    if dist.size and dist.min() <= 1e-12:
+    if dist.size and np.minimum.reduce(dist) <= 1e-12:  # (no ndarray.min wrapper)
         bad = dist <= 1e-12
         n[bad] = 0.0
         n[bad, 0] = 1.0

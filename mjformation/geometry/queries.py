@@ -19,6 +19,7 @@ from mjformation.geometry.sphere import (
     Sphere,
     balls_distance_gradient,
     balls_segment_parameter,
+    balls_signed_distance,
 )
 
 
@@ -190,6 +191,24 @@ class ObstacleSet:
             sd[:, cols] = s
             g[:, cols] = gg
         return sd, g
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """sd (M, L) of points p (M, d) against every obstacle: the first output of
+        :meth:`distance_gradient` (the same bits), without the gradient where a kind has a
+        distance-only kernel (balls: the plan check only needs the values)."""
+        p = np.asarray(p, float)
+        pts = p[:, None, :]
+        if self.single and self.groups[0][0] == "ball":
+            return balls_signed_distance(self._group_centers["ball"], self._params["ball"][0],
+                                         pts)
+        sd = np.empty((p.shape[0], self.count))
+        for kind, cols in self.groups:
+            if kind == "ball":
+                sd[:, cols] = balls_signed_distance(self._group_centers[kind],
+                                                    self._params[kind][0], pts)
+            else:
+                sd[:, cols] = self._kernel(kind, cols, pts)[0]
+        return sd
 
     def segment_parameter(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         """lam (M, L) in [0, 1]: where on each segment [p0_m, p1_m] (p0, p1 (M, d)) the signed

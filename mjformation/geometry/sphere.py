@@ -46,9 +46,16 @@ def balls_distance_gradient(centers: np.ndarray, radii: np.ndarray, p: np.ndarra
     diff = p - centers
     dist = np.sqrt(_einsum("...d,...d->...", diff, diff))
     g = diff / np.maximum(dist, 1e-12)[..., None]
-    if dist.size and dist.min() <= 1e-12:
+    if dist.size and np.minimum.reduce(dist, axis=None) <= 1e-12:  # (no .min wrapper)
         g[dist <= 1e-12] = np.eye(diff.shape[-1])[0]
     return dist - radii, g
+
+
+def balls_signed_distance(centers: np.ndarray, radii: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """sd (..., L) = |p - c_l| - r_l alone (no gradient), the same expression and bits as
+    :func:`balls_distance_gradient`'s first output; p as there."""
+    diff = p - centers
+    return np.sqrt(_einsum("...d,...d->...", diff, diff)) - radii
 
 
 def balls_segment_parameter(centers: np.ndarray, p0: np.ndarray, delta: np.ndarray
