@@ -108,6 +108,7 @@ are in docs/controllers-qp.md.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -561,9 +562,10 @@ class MpcProblem:
         """vbar (h, N, d) = max(v_max, a11^j |v| - j b1 u_max), j = 1..h: never below the
         speed reachable by braking, so the bound cannot make the QP infeasible on entry."""
         if self.a11 == 1.0:
-            return np.maximum(np.abs(v)[None] - self._vb_drop, self.model.max_velocity)
-        return np.maximum(self._vb_decay * np.abs(v)[None] - self._vb_drop,
-                          self.model.max_velocity)
+            t = np.abs(v)[None] - self._vb_drop
+        else:
+            t = self._vb_decay * np.abs(v)[None] - self._vb_drop
+        return np.maximum(t, self.model.max_velocity, out=t)  # (t: a fresh (h, N, d))
 
     def set_rows(self, lin: Linearisation) -> None:
         """Write the safety rows of ``lin`` (absolute n' p >= b) in error coordinates."""
@@ -715,7 +717,10 @@ class MpcProblem:
     def row_violations(self, z: np.ndarray) -> np.ndarray:
         """(m,) max(l - A z, A z - u, 0) per row, from this step's values (COO sums)."""
         az = np.bincount(self.coo_r, weights=self.coo * z[self.coo_c], minlength=self.m)
-        return np.maximum(np.maximum(self.l - az, az - self.u), 0.0)
+        dl = self.l - az
+        np.subtract(az, self.u, out=az)
+        np.maximum(dl, az, out=dl)
+        return np.maximum(dl, 0.0, out=dl)
 
     def hard_violation(self, z: np.ndarray) -> float:
         """Worst violation of the hard rows (dynamics, input, velocity) by z."""
@@ -788,6 +793,10 @@ class MpcProblem:
                          else (0, 0))
         # h = 1: H^-1 is one number per channel (a scalar product, the same bits as matmul)
         self._hinv_scalar = float(self._Hch_inv[0, 0]) if h == 1 else None
+        # read-only constants of every refine call (never written: only read or re-bound)
+        self._mu_first = self._mu_rows[:, 0].copy()
+        self._no_held = np.zeros(nm, bool)
+        self._no_used = np.zeros(0, np.intp)
 
     def _hinv(self, w: np.ndarray) -> np.ndarray:
         """H^-1 applied to input-ordered rows w (..., nu) (channel by channel)."""
@@ -845,8 +854,8 @@ class MpcProblem:
             lo, hi = ineq & guess[0], ineq & guess[1]
         else:  # condensed: every row is an inequality (the masks are taken over, not copied)
             lo, hi = guess
-        zf = np.zeros(self.nz)
         if nx:
+            zf = np.zeros(self.nz)
             pr, pc, pv = self._P_coo
             zf[:nx] = self._from_channels(self._Phi @ self._to_channels(l[:nx]))  # F
             g = np.bincount(pr, weights=pv * zf[pc], minlength=self.nz) + q
@@ -864,11 +873,11 @@ class MpcProblem:
         mu_rows = self._mu_rows
         mu_a, mu_b = self._mu_span
         # offsets whose rows have bounds (the pair in range: all four rows); the others stay 0
-        bounded = np.isfinite(l[mu_rows[:, 0]])
+        bounded = np.isfinite(l[self._mu_first])
         free_all = bounded.nonzero()[0]  # the free offsets while no active row holds one
         any_bounded = len(free_all) > 0
-        no_held = np.zeros(nm, bool)
-        used = held = np.zeros(0, np.intp)
+        no_held = self._no_held
+        used = held = self._no_used
         first = True  # the start guess is the optimal active set
         for _ in range(max_passes):
             act = lo | hi
@@ -973,14 +982,16 @@ class MpcProblem:
         of the COO sums, which changes only the rounding of the check)."""
         nx = self.nx
         y = np.zeros(self.m)
-        y[R] = -lam
+        neg = -lam
+        y[R] = neg
         if C is not None and not nx:
             ga = np.empty((2, self.nz))  # [P z + q; A'y]
             np.matmul(self._P_dense, z, out=ga[0])
             ga[0] += q
-            np.matmul(y[R], C, out=ga[1])
-            scale = max(1.0, float(_amax(np.abs(ga), axis=None)))
-            if _amax(np.abs(ga[0] + ga[1])) > 1e-7 * scale:
+            np.matmul(neg, C, out=ga[1])  # (neg = y[R])
+            res = ga[0] + ga[1]
+            scale = max(1.0, float(_amax(np.abs(ga, out=ga), axis=None)))
+            if _amax(np.abs(res, out=res)) > 1e-7 * scale:
                 return None
             return z, y
         pr, pc, pv = self._P_coo
@@ -1195,8 +1206,8 @@ class CondensedMpcProblem(MpcProblem):
         else:
             A[:] = a
         # delta_t (2, Nd) per step into the stacked [e0; delta] buffer
-        v["dl0"][...] = v["Rp0"] + self.a01 * v["Rv0"] + self.b0 * A - v["Rp1"]
-        v["dl1"][...] = self.a11 * v["Rv0"] + self.b1 * A - v["Rv1"]
+        np.subtract(v["Rp0"] + self.a01 * v["Rv0"] + self.b0 * A, v["Rp1"], out=v["dl0"])
+        np.subtract(self.a11 * v["Rv0"] + self.b1 * A, v["Rv1"], out=v["dl1"])
         umax = self.model.max_input
         np.subtract(-umax, A, out=self.l_ub)
         np.subtract(umax, A, out=self.u_ub)
@@ -1265,11 +1276,11 @@ class CondensedMpcProblem(MpcProblem):
                     self._drop_implied_rows(tau, cq)
         if M:
             n, act = lin.pair_normal, lin.pair_active
-            I, J = self.pairs.I[:M], self.pairs.J[:M]
             hp = self.hp
             nf = n.reshape(-1)
             self._nf_pair, self._tau = nf, tau
             if hp:  # (h = 1 with the terminal rows: no pair point rows)
+                I, J = self.pairs.I[:M], self.pairs.J[:M]
                 np.multiply(nf[self._pn_n], self._pn_coef, out=coo[self.v_pn])
                 rd = xp[:hp, I] - xp[:hp, J]
                 np.copyto(self.l_p, self.c_pair - einsum("jmd,jmd->jm", n[:hp], rd))
@@ -1301,8 +1312,11 @@ class CondensedMpcProblem(MpcProblem):
         ct = self._pt_base + self._pt_slope * self._tau[self._pt_agent]
         np.multiply(self._nf_pair[self._pt_n], ct, out=self.coo[self.v_pt])
         D = self.pair_diff
-        I, J = self.pairs.I[:M], self.pairs.J[:M]
-        half = 0.5 * einsum("md,md->m", nh, D @ xp if D is not None else xp[I] - xp[J])
+        if D is not None:
+            rd = D @ xp
+        else:
+            rd = xp[self.pairs.I[:M]] - xp[self.pairs.J[:M]]
+        half = 0.5 * einsum("md,md->m", nh, rd)
         nv = einsum("kmd,md->km", xv[self.t_agent], nh)
         lt = 0.5 * self.c_pair - half - (self.t_signlook4 * lin.tau[self.t_agent]) * nv
         np.copyto(self.l_t, np.where(act, lt, -INF))
@@ -1382,9 +1396,10 @@ class ReferenceWindow:
     def at(self, k: int, now: RefSample) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h, scale = self.h, self.refs.scale
         if k == self.k + 1:
-            self.r_p[:-1] = self.r_p[1:]
-            self.r_v[:-1] = self.r_v[1:]
-            self.a[:-1] = self.a[1:]
+            if h > 1:  # (row 0 is the observation's below: only rows 1..h-1 move)
+                self.r_p[1:-1] = self.r_p[2:]
+                self.r_v[1:-1] = self.r_v[2:]
+                self.a[1:-1] = self.a[2:]
             last = self.refs.get(k + h)
             self.r_p[-1] = last.positions
             self.r_v[-1] = last.velocities
@@ -1523,6 +1538,11 @@ class MpcController(Controller):
         from x(k). It meets every row of this step's QP when the previous plan was exact."""
         h, N, d = self.params.horizon, self.model.n_agents, self.model.dim
         X = np.empty((h, N, 2 * d))
+        if h == 1:  # one braking step written in place (the same expressions as _brake)
+            u, c1, c2 = self.braking.brake(v)
+            np.add(p, c1[:, None] * v, out=X[0, :, :d])
+            np.multiply(c2[:, None], v, out=X[0, :, d:])
+            return X, u[None], False  # (u: a fresh (N, d) from brake)
         U = np.empty((h, N, d))
         if self.plan is not None and self.plan_step == k - 1 and h > 1:
             Xp, Up = self.plan
@@ -1530,12 +1550,6 @@ class MpcController(Controller):
             U[: h - 1] = Up[1:]
             X[h - 1], U[h - 1] = self._brake(Xp[h])
             return X, U, True
-        if h == 1:  # one braking step written in place (the same expressions as _brake)
-            u, c1, c2 = self.braking.brake(v)
-            np.add(p, c1[:, None] * v, out=X[0, :, :d])
-            np.multiply(c2[:, None], v, out=X[0, :, d:])
-            U[0] = u
-            return X, U, False
         x = np.concatenate([p, v], axis=1)
         for j in range(h):
             x, U[j] = self._brake(x)
@@ -1558,10 +1572,8 @@ class MpcController(Controller):
         T = lay.T
         P = X[:, :, :d]
         dq = tau[:, None] * X[h - 1, :, d:]  # (N, d): q_h - p_h
-        obs: dict[str, Any] = dict(obstacle_normal=None, obstacle_offset=None,
-                                   obstacle_active=None, obstacle_slot=None)
-        rng = prm.obstacle_range
         if K:
+            rng = prm.obstacle_range
             table = self.table
             pts = P.reshape(h * N, d)
             if table.moving:
@@ -1590,6 +1602,9 @@ class MpcController(Controller):
                        obstacle_active=active.reshape(h, N, K),
                        obstacle_slot=np.where(active, slot_idx, -1).reshape(h, N, K),
                        identity_slots=slots is None)
+        else:
+            obs = dict(obstacle_normal=None, obstacle_offset=None, obstacle_active=None,
+                       obstacle_slot=None)
         pn = pa = None
         if M:
             pairs = self.layout.pairs
@@ -1679,7 +1694,7 @@ class MpcController(Controller):
         np.subtract(X[:, :, :d], lin.p_bar, out=dx[:h])
         np.multiply(tau[:, None], X[h - 1, :, d:], out=dx[h])
         dx[h] += dx[h - 1]  # q_h - p_bar_h = (p_h - p_bar_h) + tau v_h
-        reach = float(_amax(np.abs(dx), axis=None)) * np.sqrt(d)  # >= every |x - p_bar|
+        reach = float(_amax(np.abs(dx, out=dx), axis=None)) * math.sqrt(d)  # >= |x - p_bar|
         limit = min(prm.obstacle_range if lay.K else INF, 0.5 * prm.pair_range if lay.M
                     else INF)
         return bool(reach < limit)
@@ -1745,7 +1760,8 @@ class MpcController(Controller):
         if obs.obstacles is not self._obstacles_ref and self.params.obstacles:
             self.table.refresh(obs.obstacles)
             self._obstacles_ref = obs.obstacles
-        self._ensure_layout(p)
+        if not self._pairs_full:  # (all pairs: the layout never changes)
+            self._ensure_layout(p)
         hard = self.hard
         Xc, Uc, shifted = self.candidate(k, p, v)
         vb = hard.velocity_bounds(v)
@@ -1868,9 +1884,10 @@ class MpcController(Controller):
         self.layout = lay
         self.plan = (X, U)
         self.plan_step = k
-        slack = float(_amax(slacks, initial=0.0))
+        slack = float(_amax(slacks, initial=0.0)) if slacks.size else 0.0
         umax = self.model.max_input
-        u = np.minimum(np.maximum(U[0], -umax), umax)
+        u = np.maximum(U[0], -umax)
+        np.minimum(u, umax, out=u)
         relaxed = slack > self.params.slack_tolerance
         msg = "hard QP" if lay is self.hard else f"L1 QP after {statuses[0]}; slack {slack:.3g}"
         if statuses[-1].startswith("clarabel"):

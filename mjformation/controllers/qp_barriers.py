@@ -192,6 +192,9 @@ class Braking:
         self.a = float(max_input)
         self.w1 = self.a * self.b1 / self.a11  # fastest speed stopped in one step
         self.beta_max = self.a11 / self.b1
+        # lookahead's constant terms (the same float products, computed once)
+        self._la_num = self.b0 * self.a
+        self._la_den = (1.0 - self.a11, self.b1 * self.a)
 
     def brake(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(u, c1, c2) of :func:`ray_braking` for velocities v (..., d)."""
@@ -202,7 +205,13 @@ class Braking:
     def lookahead(self, speed_bound: np.ndarray) -> np.ndarray:
         """tau [s] of :func:`braking_lookahead` for speed bounds V (...,)."""
         w = np.maximum(speed_bound, self.w1)
-        return (self.a01 * w - self.b0 * self.a) / ((1.0 - self.a11) * w + self.b1 * self.a)
+        c, e = self._la_den
+        num = self.a01 * w
+        num -= self._la_num
+        w *= c  # (w: a fresh array) the denominator in place
+        w += e
+        num /= w
+        return num
 
 
 def ray_braking(A_axis: np.ndarray, B_axis: np.ndarray, max_input: float, v: np.ndarray
