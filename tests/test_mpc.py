@@ -36,7 +36,7 @@ from mjformation.dynamics import double_integrator_axis
 from mjformation.geometry import Box, Sphere, obstacles_from_configs, signed_distances
 from mjformation.scenario.load import load_scenario
 from mjformation.sim.loop import run
-from tests.test_clf_cbf import exact_next, model, ref_sample, thesis_scene
+from tests.test_clf_cbf import boxed_in, exact_next, model, ref_sample, thesis_scene
 
 FORMS = ("sparse", "condensed")
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
@@ -317,13 +317,7 @@ def test_relinearisation_pass_runs():
 
 
 def test_infeasible_hard_qp_goes_to_the_l1_stage():
-    m = model(1, 2, umax=5.0)
-    walls = [Box(f"w{k}", c, hs, margin=0.25) for k, (c, hs) in enumerate(
-        [([0.6, 0.0], [0.2, 1.0]), ([-0.6, 0.0], [0.2, 1.0]),
-         ([0.0, 0.6], [1.0, 0.2]), ([0.0, -0.6], [1.0, 0.2])])]
-    p = np.array([[0.0, 0.0]])
-    v = np.array([[2.0, 0.0]])
-    ref = ref_sample([[3.0, 0.0]])
+    m, walls, p, v, ref = boxed_in()
     for h in (1, 4):
         ctrl = MpcController({"horizon": h, "max_obstacles_per_agent": 4})
         ctrl.reset(static_setup(m, ref, walls))

@@ -115,7 +115,6 @@ from mjformation.controllers.lqr import dlqr
 from mjformation.controllers.qp_barriers import (
     ObstacleTable,
     PairPattern,
-    einsum,
     gather_slots,
     select_slots,
 )
@@ -126,6 +125,7 @@ from mjformation.controllers.qp_osqp import (
     csc_with_map,
     osqp_settings,
 )
+from mjformation.numeric import einsum
 
 INF = np.inf
 OBJECTIVES = ("nominal", "min_norm")

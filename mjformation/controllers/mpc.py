@@ -137,7 +137,6 @@ from mjformation.controllers.qp_barriers import (
     Braking,
     ObstacleTable,
     PairPattern,
-    einsum,
     gather_slots,
     segment_closest,
     select_slots,
@@ -150,6 +149,7 @@ from mjformation.controllers.qp_osqp import (
     csc_with_map,
     osqp_settings,
 )
+from mjformation.numeric import einsum
 
 # the ufuncs' reductions called directly: ndarray.max / .min / .any add a Python wrapper of
 # ~0.5-1 us per call (the same results; ~15 such calls per MPC step)
@@ -438,28 +438,35 @@ class MpcProblem:
             if soft:
                 coo.add(rt, self.si(h, agent), 1.0)
         r += self.n_t
-        self.row_s = r
-        coo.add(r + np.arange(self.n_s), self.si(1, 0) + np.arange(self.n_s), 1.0)
-        r += self.n_s
-        self.m = r
-        self.coo_r = np.concatenate(coo.rows)
-        self.coo_c = np.concatenate(coo.cols)
-        self.A, self.perm = csc_with_map(self.coo_r, self.coo_c, (self.m, self.nz))
-        self.coo = np.concatenate(coo.vals)
+        self._finish_pattern(coo, r)
         # views of the variable blocks of the value vector
         self.vals_on = self.coo[self.v_on].reshape(h, N, K, d) if K else None
         self.vals_oq = self.coo[self.v_oq].reshape(N, K, 2, d) if self.n_q else None
         self.vals_pn = self.coo[self.v_pn].reshape(hp, M, 2, d) if M else None
         self.vals_pt = self.coo[self.v_pt].reshape(4, M, 2, d) if self.n_t else None
-        # terminal pair rows: side sign and look-ahead switch per k
+        self.l_dyn = self.l[: h * N * n].reshape(h, N, n)
+        self.u_dyn = self.u[: h * N * n].reshape(h, N, n)
+        self.R = np.zeros((h + 1, N, n))
+        self.a = np.zeros((h, N, d))
+        self.tau = np.zeros(N)
+
+    def _finish_pattern(self, coo: _Coo, r: int) -> None:
+        """Shared by both QP forms once the safety rows end at row r: the slack rows
+        (sigma >= 0), the CSC pattern with its COO -> CSC map, the terminal tables, and the
+        bound vectors l, u (m,) with their per-block views."""
+        h, N, d, K, M, hp = self.h, self.N, self.d, self.K, self.M, self.hp
+        self.row_s = r
+        coo.add(r + np.arange(self.n_s), self.si(1, 0) + np.arange(self.n_s), 1.0)
+        self.m = r + self.n_s
+        self.coo_r = np.concatenate(coo.rows)
+        self.coo_c = np.concatenate(coo.cols)
+        self.A, self.perm = csc_with_map(self.coo_r, self.coo_c, (self.m, self.nz))
+        self.coo = np.concatenate(coo.vals)
         self._terminal_tables()
-        # bounds
         self.l = np.zeros(self.m)
         self.u = np.zeros(self.m)
         self.u[self.m_hard:] = INF
         self.l[self.row_s:] = 0.0
-        self.l_dyn = self.l[: h * N * n].reshape(h, N, n)
-        self.u_dyn = self.u[: h * N * n].reshape(h, N, n)
         self.l_ub = self.l[self.row_u: self.row_u + self.nu].reshape(h, N, d)
         self.u_ub = self.u[self.row_u: self.row_u + self.nu].reshape(h, N, d)
         self.l_vb = self.l[self.row_v: self.row_v + self.nu].reshape(h, N, d)
@@ -468,9 +475,6 @@ class MpcProblem:
         self.l_q = self.l[self.row_q: self.row_p].reshape(N, K) if self.n_q else None
         self.l_p = self.l[self.row_p: self.row_t].reshape(hp, M)
         self.l_t = self.l[self.row_t: self.row_s].reshape(4, M) if self.n_t else None
-        self.R = np.zeros((h + 1, N, n))
-        self.a = np.zeros((h, N, d))
-        self.tau = np.zeros(N)
 
     def _terminal_tables(self) -> None:
         """Per terminal pair row (k, m): side sign (+ for I, - for J), look-ahead switch a_k
@@ -1131,27 +1135,7 @@ class CondensedMpcProblem(MpcProblem):
             if soft:
                 coo.add(r + Cr * M + Mr, self.si(h, np.where(Cr < 2, PI[Mr], PJ[Mr])), 1.0)
         r += self.n_t
-        self.row_s = r
-        coo.add(r + np.arange(self.n_s), self.si(1, 0) + np.arange(self.n_s), 1.0)
-        r += self.n_s
-        self.m = r
-        self.coo_r = np.concatenate(coo.rows)
-        self.coo_c = np.concatenate(coo.cols)
-        self.A, self.perm = csc_with_map(self.coo_r, self.coo_c, (self.m, self.nz))
-        self.coo = np.concatenate(coo.vals)
-        self._terminal_tables()
-        self.l = np.zeros(self.m)
-        self.u = np.zeros(self.m)
-        self.u[self.m_hard:] = INF
-        self.l[self.row_s:] = 0.0
-        self.l_ub = self.l[: self.nu].reshape(h, N, d)
-        self.u_ub = self.u[: self.nu].reshape(h, N, d)
-        self.l_vb = self.l[self.row_v: self.row_v + self.nu].reshape(h, N, d)
-        self.u_vb = self.u[self.row_v: self.row_v + self.nu].reshape(h, N, d)
-        self.l_o = self.l[self.row_o: self.row_q].reshape(h, N, K)
-        self.l_q = self.l[self.row_q: self.row_p].reshape(N, K) if self.n_q else None
-        self.l_p = self.l[self.row_p: self.row_t].reshape(hp, M)
-        self.l_t = self.l[self.row_t: self.row_s].reshape(4, M) if self.n_t else None
+        self._finish_pattern(coo, r)
         self.R = np.zeros((h + 1, N, 2 * d))
         self.a = np.zeros((h, N, d))
         self.F = np.zeros((h, N, 2 * d))  # free response of the error state, steps 1..h
@@ -1499,9 +1483,6 @@ class MpcController(Controller):
         self._exact = False  # the last trusted hard answer was an exact KKT point
         self._wait = self._backoff = 0  # steps until the active-set guess is tried again
         self.active_set_hits = self.active_set_tries = 0
-        # sparse form only: the condensed QPs (h <= 3) are small, and OSQP's update and solve
-        # there cost less than the exact passes (measured h = 1: 0.33 vs 0.31 ms per step)
-        self._use_active_set = p.active_set
         self.plan_rechecks = 0  # extra passes because the plan met an obstacle without a row
         self.layout: MpcProblem | None = None
         self._pairs_full = not (p.agent_barriers and model.n_agents > p.all_pairs_max_agents)
@@ -1772,7 +1753,7 @@ class MpcController(Controller):
         if shifted and self._duals is not None and self.params.dual_warm_start:
             y0 = hard.shift_duals(self._duals[0], self._duals[1], lin)
         yg = None  # the active-set guess: the previous exact multipliers, shifted
-        if self._exact and self._duals is not None and self._use_active_set and (
+        if self._exact and self._duals is not None and self.params.active_set and (
                 shifted or (self.params.horizon == 1 and self.plan_step == k - 1)):
             # (h = 1: no plan to shift, the rows of consecutive steps correspond anyway; with
             # slot k = obstacle k row for row)

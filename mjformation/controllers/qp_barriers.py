@@ -45,14 +45,10 @@ import numpy as np
 
 from mjformation.geometry.base import Obstacle
 from mjformation.geometry.queries import ObstacleSet
+from mjformation.numeric import einsum
 
 DEFAULT_BACKOFF = 1e-3  # [units] safety-row back-off, above the QP residual (1e-5 relative)
 
-try:  # np.einsum's C core: the same function without the ~1 us Python wrapper per call, which
-    # is most of its cost on the controllers' (N, d) arrays (numpy 2.x; else np.einsum)
-    from numpy._core.multiarray import c_einsum as einsum
-except ImportError:  # pragma: no cover - other numpy layouts
-    einsum = np.einsum
 
 
 @dataclass

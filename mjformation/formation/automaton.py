@@ -74,13 +74,16 @@ import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mjformation.controllers.base import RefSample
 from mjformation.errors import ScenarioError
 from mjformation.scenario.schema import ASSIGNMENTS, SHAPES, FormationConfig
+
+if TYPE_CHECKING:
+    from mjformation.formation.reference import CentrePath
 
 SHAPE_KEYS = tuple(f.name for f in dataclasses.fields(FormationConfig))
 VERTEX_KEYS = SHAPE_KEYS + ("groups", "align", "dwell", "transition_time")
@@ -362,7 +365,7 @@ class GroupPath:
     :class:`CentrePath` in seconds since the switch; ``relative``: it starts at 0 and is
     added to the group's slot centre at the switch (kinds with an omitted ``start``)."""
 
-    path: Any
+    path: CentrePath
     relative: bool
 
 

@@ -16,11 +16,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-try:  # np.einsum's C core: the same function without its ~1 us Python wrapper per call
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # pragma: no cover - other numpy versions
-    _einsum = np.einsum
-
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import (
     as_points,
@@ -33,6 +28,7 @@ from mjformation.geometry._frames import (
 )
 from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
 from mjformation.geometry.base import BoundarySamples
+from mjformation.numeric import einsum
 
 
 def boxes_distance_gradient(centers: np.ndarray, rotations: np.ndarray, half_sizes: np.ndarray,
@@ -45,10 +41,10 @@ def boxes_distance_gradient(centers: np.ndarray, rotations: np.ndarray, half_siz
     Outside the gradient is sign(q) max(e, 0) / |max(e, 0)| rotated back; on or inside the
     surface (|max(e, 0)| <= 1e-12) it is the normal of the face k = argmax e.
     """
-    q = _einsum("...lk,lkj->...lj", p - centers, rotations)
+    q = einsum("...lk,lkj->...lj", p - centers, rotations)
     e = np.abs(q) - half_sizes
     out = np.maximum(e, 0.0)
-    dout = np.sqrt(_einsum("...k,...k->...", out, out))
+    dout = np.sqrt(einsum("...k,...k->...", out, out))
     sd = dout + np.minimum(e.max(axis=-1), 0.0)
     sgn = np.where(q >= 0.0, 1.0, -1.0)
     g = sgn * out / np.maximum(dout, 1e-12)[..., None]
@@ -57,7 +53,7 @@ def boxes_distance_gradient(centers: np.ndarray, rotations: np.ndarray, half_siz
         face = np.zeros_like(g)
         np.put_along_axis(face, e.argmax(axis=-1)[..., None], 1.0, axis=-1)
         g = np.where(on[..., None], face * sgn, g)
-    return sd, _einsum("...lj,lkj->...lk", g, rotations)
+    return sd, einsum("...lj,lkj->...lk", g, rotations)
 
 
 def boxes_segment_parameter(centers: np.ndarray, rotations: np.ndarray, half_sizes: np.ndarray,
@@ -73,8 +69,8 @@ def boxes_segment_parameter(centers: np.ndarray, rotations: np.ndarray, half_siz
     linear there, is found by one interpolation. (A segment that enters the box gets its
     entry point: any point of zero outside distance.)
     """
-    q0 = _einsum("mlk,lkj->mlj", p0[:, None, :] - centers, rotations)  # (M, L, d)
-    dq = _einsum("mk,lkj->mlj", delta, rotations)
+    q0 = einsum("mlk,lkj->mlj", p0[:, None, :] - centers, rotations)  # (M, L, d)
+    dq = einsum("mk,lkj->mlj", delta, rotations)
     safe = np.where(np.abs(dq) > 1e-15, dq, np.inf)  # no motion along k: no breakpoint
     brk = np.concatenate([(half_sizes - q0) / safe, (-half_sizes - q0) / safe], axis=-1)
     m, n_l = q0.shape[:2]
@@ -84,7 +80,7 @@ def boxes_segment_parameter(centers: np.ndarray, rotations: np.ndarray, half_siz
     cand.sort(axis=-1)  # (M, L, C)
     q = q0[:, :, None, :] + cand[..., None] * dq[:, :, None, :]  # (M, L, C, d)
     ex = np.maximum(np.abs(q) - half_sizes[:, None, :], 0.0)
-    fp = _einsum("mlck,mlk->mlc", ex * np.sign(q), dq)  # F'/2 at the candidates
+    fp = einsum("mlck,mlk->mlc", ex * np.sign(q), dq)  # F'/2 at the candidates
     pos = fp >= 0.0
     i = np.argmax(pos, axis=-1)[..., None]  # first candidate with F' >= 0 (0 if none)
     none = ~pos[..., -1]  # F'(1) < 0: the minimum is at lam = 1

@@ -17,11 +17,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-try:  # np.einsum's C core: the same function without its ~1 us Python wrapper per call
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # pragma: no cover - other numpy versions
-    _einsum = np.einsum
-
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import (
     as_points,
@@ -34,6 +29,7 @@ from mjformation.geometry._frames import (
 from mjformation.geometry._shape import Shape
 from mjformation.geometry.base import BoundarySamples
 from mjformation.geometry.sphere import ball_distance, ball_gradient, ball_samples
+from mjformation.numeric import einsum
 
 
 def cylinders_distance_gradient(centers: np.ndarray, rotations: np.ndarray, radii: np.ndarray,
@@ -47,7 +43,7 @@ def cylinders_distance_gradient(centers: np.ndarray, rotations: np.ndarray, radi
     [e_r+ u_r, sign(q_z) e_z+] / |(e_r+, e_z+)|, u_r the unit radial direction ((1, 0) on
     the axis); on or inside the surface the side normal (e_r >= e_z) or the cap normal.
     """
-    q = _einsum("...lk,lkj->...lj", p - centers, rotations)
+    q = einsum("...lk,lkj->...lj", p - centers, rotations)
     rho = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2)
     on_axis = rho <= 1e-12
     inv = 1.0 / np.maximum(rho, 1e-12)
@@ -65,7 +61,7 @@ def cylinders_distance_gradient(centers: np.ndarray, rotations: np.ndarray, radi
     gr = np.where(out, erp * inv_d, np.where(side, 1.0, 0.0))  # radial component
     gz = np.where(out, ezp * inv_d, np.where(side, 0.0, 1.0)) * sz
     g = np.stack([gr * ux, gr * uy, gz], axis=-1)
-    return sd, _einsum("...lj,lkj->...lk", g, rotations)
+    return sd, einsum("...lj,lkj->...lk", g, rotations)
 
 
 class Cylinder(Shape):

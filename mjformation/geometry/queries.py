@@ -7,11 +7,6 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-try:  # np.einsum's C core: the same function without its ~1 us Python wrapper per call
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # pragma: no cover - other numpy versions
-    _einsum = np.einsum
-
 from mjformation.geometry.base import Obstacle
 from mjformation.geometry.box import Box, boxes_distance_gradient, boxes_segment_parameter
 from mjformation.geometry.cylinder import Cylinder, cylinders_distance_gradient
@@ -21,6 +16,7 @@ from mjformation.geometry.sphere import (
     balls_segment_parameter,
     balls_signed_distance,
 )
+from mjformation.numeric import einsum
 
 
 def signed_distances(obstacles: Sequence[Obstacle], p: np.ndarray) -> np.ndarray:
@@ -171,7 +167,7 @@ class ObstacleSet:
         for j, k in enumerate(cols):
             x = pts[..., j, :].reshape(-1, self.dim)
             n, b = self.obstacles[k].halfspace(x)
-            sd[..., j] = (_einsum("md,md->m", n, x) - b).reshape(shape[:-2])
+            sd[..., j] = (einsum("md,md->m", n, x) - b).reshape(shape[:-2])
             g[..., j, :] = n.reshape(shape[:-2] + (self.dim,))
         return sd, g
 

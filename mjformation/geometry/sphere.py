@@ -12,15 +12,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-try:  # np.einsum's C core: the same function without its ~1 us Python wrapper per call
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # pragma: no cover - other numpy versions
-    _einsum = np.einsum
-
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import as_points, as_vector, positive, unit_rows
 from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
 from mjformation.geometry.base import BoundarySamples
+from mjformation.numeric import einsum
 
 
 def ball_distance(center: np.ndarray, radius: float, p: np.ndarray) -> np.ndarray:
@@ -44,7 +40,7 @@ def balls_distance_gradient(centers: np.ndarray, radii: np.ndarray, p: np.ndarra
     the direction is undefined) the gradient is the first axis, as in :func:`ball_gradient`.
     """
     diff = p - centers
-    dist = np.sqrt(_einsum("...d,...d->...", diff, diff))
+    dist = np.sqrt(einsum("...d,...d->...", diff, diff))
     g = diff / np.maximum(dist, 1e-12)[..., None]
     if dist.size and np.minimum.reduce(dist, axis=None) <= 1e-12:  # (no .min wrapper)
         g[dist <= 1e-12] = np.eye(diff.shape[-1])[0]
@@ -55,7 +51,7 @@ def balls_signed_distance(centers: np.ndarray, radii: np.ndarray, p: np.ndarray)
     """sd (..., L) = |p - c_l| - r_l alone (no gradient), the same expression and bits as
     :func:`balls_distance_gradient`'s first output; p as there."""
     diff = p - centers
-    return np.sqrt(_einsum("...d,...d->...", diff, diff)) - radii
+    return np.sqrt(einsum("...d,...d->...", diff, diff)) - radii
 
 
 def balls_segment_parameter(centers: np.ndarray, p0: np.ndarray, delta: np.ndarray
@@ -63,8 +59,8 @@ def balls_segment_parameter(centers: np.ndarray, p0: np.ndarray, delta: np.ndarr
     """lam (M, L) in [0, 1]: the point p0 + lam delta of each segment (M rows of p0, delta
     (M, d)) nearest to each ball centre (L, d), lam = clip((c - p0).delta / |delta|^2, 0, 1)
     (0 for a degenerate segment). It minimises the ball's signed distance on the segment."""
-    dd = _einsum("md,md->m", delta, delta)
-    t = _einsum("mld,md->ml", centers[None] - p0[:, None], delta)
+    dd = einsum("md,md->m", delta, delta)
+    t = einsum("mld,md->ml", centers[None] - p0[:, None], delta)
     lam = t / np.maximum(dd, 1e-300)[:, None]
     return np.minimum(np.maximum(lam, 0.0), 1.0)
 
