@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from mjformation.controllers import make_controller
 from mjformation.controllers.base import (
@@ -22,7 +23,13 @@ from mjformation.controllers.clf_cbf import (
 )
 from mjformation.controllers.clf_cbf_thesis import ClfCbfThesisController
 from mjformation.controllers.qp_barriers import ObstacleTable, PairPattern, nearest_slots
-from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings, row_violation
+from mjformation.controllers.qp_osqp import (
+    OsqpQp,
+    PatternRows,
+    csc_with_map,
+    osqp_settings,
+    row_violation,
+)
 from mjformation.dynamics import double_integrator_axis
 from mjformation.geometry import Box, Sphere
 from mjformation.scenario.load import load_scenario_dict
@@ -72,8 +79,25 @@ def test_csc_map_reorders_values():
         csc_with_map(np.array([0, 0]), np.array([1, 1]), (1, 2))
 
 
+@pytest.mark.parametrize("dense_limit", [0, 10_000])  # the gather and the dense-copy path
+def test_pattern_rows_are_the_rows_of_a(dense_limit):
+    rng = np.random.default_rng(5)
+    A = sp.random(30, 12, density=0.3, random_state=6, format="coo")
+    rows = PatternRows(A.row, A.col, A.shape, dense_limit)
+    assert (rows.dense is None) == (dense_limit == 0)
+    dense = A.toarray()
+    for _ in range(3):
+        vals = rng.normal(size=A.nnz)
+        dense[A.row, A.col] = vals
+        rows.load(vals)
+        act = rng.random(30) < 0.4
+        R = np.flatnonzero(act)
+        np.testing.assert_array_equal(rows.rows(act, R), dense[R])
+        z = rng.normal(size=12)
+        np.testing.assert_allclose(rows.product(z), dense @ z, rtol=1e-13, atol=1e-13)
+
+
 def test_osqp_wrapper_statuses():
-    import scipy.sparse as sp
 
     P = sp.eye(2, format="csc")
     A = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 0.0]]))
@@ -94,7 +118,6 @@ def test_osqp_wrapper_statuses():
 
 
 def random_qp(seed=0, n=8, m=20):
-    import scipy.sparse as sp
 
     rng = np.random.default_rng(seed)
     G = rng.normal(size=(n, n))

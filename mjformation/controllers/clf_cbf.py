@@ -121,6 +121,7 @@ from mjformation.controllers.qp_barriers import (
 from mjformation.controllers.qp_osqp import (
     BACKUP_AVAILABLE,
     OsqpQp,
+    PatternRows,
     QpSolution,
     csc_with_map,
     osqp_settings,
@@ -417,11 +418,8 @@ class ClfCbfLayout:
         self._pm_vmax = np.array([-self.model.max_velocity, self.model.max_velocity])[:, None]
         # stage 0's exact active-set solve: P^-1 (diagonal) and the entries in row order
         self._p_inv = 1.0 / self.stage_P[0].diagonal()
-        order = np.argsort(self.coo_r, kind="stable")
-        self._row_entry, self._row_of, self._col_of = order, self.coo_r[order], self.coo_c[order]
-        # a dense copy of A (rows of the active set by one gather) while it is small
-        self._dense_rows = self.m0 * self.n0 <= 4096
-        self._A_dense = np.zeros((self.m0, self.n0)) if self._dense_rows else None
+        # the active rows of A, by one gather from a dense copy while A is small
+        self._rows = PatternRows(self.coo_r, self.coo_c, (self.m0, self.n0), 4096)
         # R1 and R2 of one obstacle slot / pair are parallel rows (the same normal on the same
         # inputs, coefficients G1 and G2 - (1 - gamma) G1): their rows and coefficients
         self._twins: tuple[np.ndarray, np.ndarray, float, float] | None = None
@@ -521,26 +519,16 @@ class ClfCbfLayout:
         previous step's active set (a few rows, rarely changing), and one pass (~30 us) costs
         a third of OSQP's update and solve; OSQP answers whenever the guess does not settle.
         """
-        l, u, coo, m = vals.l, vals.u, vals.coo, self.m0
+        l, u = vals.l, vals.u
         lo, hi = lo.copy(), hi.copy()
         pinv_q = self._p_inv * vals.q
-        dense = self._dense_rows
-        if dense:  # small QP: the rows of a dense copy of A instead of a gather per pass
-            Ad = self._A_dense
-            Ad[self.coo_r, self.coo_c] = coo
-        else:
-            pos = np.empty(m, np.intp)
+        rows = self._rows
+        rows.load(vals.coo)
         for passes in range(1, max_passes + 1):
             act = lo | hi
             R = np.flatnonzero(act)
             k = len(R)
-            if dense:
-                C = Ad[R]
-            else:
-                pos[R] = np.arange(k)
-                sel = act[self._row_of]
-                C = np.zeros((k, self.n0))
-                C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
+            C = rows.rows(act, R)
             side = hi[R]
             CP = C * self._p_inv
             rhs = np.where(side, u[R], l[R]) + C @ pinv_q
@@ -550,10 +538,7 @@ class ClfCbfLayout:
                 return None  # dependent active rows
             z = lam @ CP
             z -= pinv_q
-            if dense:
-                az = Ad @ z
-            else:
-                az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
+            az = rows.product(z)
             slam = np.where(side, -lam, lam)
             wrong = k and slam.min() < -1e-9 * max(1.0, lam_max)
             dl = l - az
@@ -566,7 +551,7 @@ class ClfCbfLayout:
                 violation = max(float(worst_row.max(initial=0.0)), 0.0)
                 if not violation <= 1e-6:
                     return None
-                y = np.zeros(m)
+                y = np.zeros(self.m0)
                 y[R] = -lam
                 return z, y, violation, passes
             if wrong:

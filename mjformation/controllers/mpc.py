@@ -145,6 +145,7 @@ from mjformation.controllers.qp_barriers import (
 from mjformation.controllers.qp_osqp import (
     BACKUP_AVAILABLE,
     OsqpQp,
+    PatternRows,
     QpSolution,
     csc_with_map,
     osqp_settings,
@@ -777,8 +778,6 @@ class MpcProblem:
         else:
             Hch = Pd[iw][:, iw].toarray()
         self._Hch_inv = np.linalg.inv(Hch)
-        order = np.argsort(self.coo_r, kind="stable")
-        self._row_entry, self._row_of, self._col_of = order, self.coo_r[order], self.coo_c[order]
         w1 = nx + nu
         mu = np.flatnonzero((self.coo_c >= w1) & (self.coo_c < w1 + nm))
         # by column, then coefficient: (M, 4) = the two rows mu <= .. (-1), the two mu >= ..
@@ -786,12 +785,11 @@ class MpcProblem:
         self._mu_rows, self._mu_coef = self.coo_r[mu], self.coo[mu]
         assert np.all(self._mu_coef == [-1.0, -1.0, 1.0, 1.0])
         self._ineq = np.arange(self.m) >= nx
-        # a dense copy of A while it is small (condensed h = 1, 2: ~150 x 20)
-        self._A_dense = np.zeros((self.m, self.nz)) if self.m * self.nz <= 8192 else None
-        # the dense copy is filled with one flat put (the pattern has no duplicate entries)
-        self._A_flat = self.coo_r * self.nz + self.coo_c
-        # ... and its stationarity check uses the dense P (only the check's rounding differs)
-        self._P_dense = Pf.toarray() if self._A_dense is not None else None
+        # the active rows of A, from a dense copy while A is small (condensed h = 1, 2:
+        # ~150 x 20) ...
+        self._rows = PatternRows(self.coo_r, self.coo_c, (self.m, self.nz), 8192)
+        # ... whose stationarity check then uses the dense P (only the check's rounding differs)
+        self._P_dense = Pf.toarray() if self._rows.dense is not None else None
         # the rows holding the offsets lie in one block: one test says no offset is held
         self._mu_span = ((int(self._mu_rows.min()), int(self._mu_rows.max()) + 1) if nm
                          else (0, 0))
@@ -869,11 +867,9 @@ class MpcProblem:
             gw = q[w0:w1]
         hg = self._hinv(gw)
         big = None  # 1e6 max(1, |g|_inf), only needed when the solution exceeds 1e6
-        Ad = self._A_dense
-        if Ad is not None:  # small QP: the rows of a dense copy of A, no gather per pass
-            Ad.put(self._A_flat, coo)
-        else:
-            pos = np.empty(m, np.intp)
+        rows = self._rows
+        rows.load(coo)
+        small = rows.dense is not None
         mu_rows = self._mu_rows
         mu_a, mu_b = self._mu_span
         # offsets whose rows have bounds (the pair in range: all four rows); the others stay 0
@@ -887,13 +883,7 @@ class MpcProblem:
             act = lo | hi
             R = act.nonzero()[0]
             k = len(R)
-            if Ad is not None:
-                C = Ad[R]
-            else:
-                pos[R] = np.arange(k)
-                sel = act[self._row_of]
-                C = np.zeros((k, self.nz))
-                C[pos[self._row_of[sel]], self._col_of[sel]] = coo[self._row_entry[sel]]
+            C = rows.rows(act, R)
             side = hi[R]
             b = np.where(hi, u, l)[R]
             CW = C[:, w0:w1]
@@ -936,10 +926,7 @@ class MpcProblem:
                 z[:nx] += self._from_channels(self._G @ W.reshape(self.h, -1))
             if ku:
                 z[w1 + used] = sol[k:]  # a free mu stays 0 here
-            if Ad is not None:
-                az = Ad @ z
-            else:
-                az = np.bincount(self.coo_r, weights=coo * z[self.coo_c], minlength=m)
+            az = rows.product(z)
             if any_bounded:
                 free = free_all if held is no_held else np.flatnonzero(bounded & ~held)
                 if len(free):
@@ -953,7 +940,7 @@ class MpcProblem:
             viol &= ineq ^ act  # the inequality rows not held (act lies within ineq)
             violated = _any(viol)
             if not (wrong or violated):
-                out = self._refined_duals(z, q, R, lam, C if Ad is not None else None)
+                out = self._refined_duals(z, q, R, lam, C if small else None)
                 return None if out is None else (*out, first)
             first = False
             if wrong:

@@ -542,6 +542,47 @@ def _append_unit(M: sp.csc_matrix) -> sp.csc_matrix:
                          shape=(r + 1, c + 1))
 
 
+class PatternRows:
+    """Rows of a fixed COO pattern (m, n) for the exact active-set passes: ``load`` the values
+    once per step, then ``rows(act, R)`` is the dense (k, n) block of the rows R = nonzero(act)
+    and ``product(z)`` is A z (m,). Small patterns (m n <= ``dense_limit``) keep a dense copy
+    of A (filled by one flat ``put``: the pattern has no duplicate entries), so a block is one
+    gather; larger ones scatter the block's entries (sorted by row once, here) per call."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int],
+                 dense_limit: int):
+        self.r, self.c = np.asarray(rows, np.intp), np.asarray(cols, np.intp)
+        self.m, self.n = shape
+        self.dense = np.zeros(shape) if self.m * self.n <= dense_limit else None
+        self._flat = self.r * self.n + self.c
+        order = np.argsort(self.r, kind="stable")
+        self._entry, self._row_of, self._col_of = order, self.r[order], self.c[order]
+        self._pos = np.empty(self.m, np.intp)
+        self.values = np.zeros(len(self.r))
+
+    def load(self, values: np.ndarray) -> None:
+        """This step's values (nnz,) in COO order (kept by reference)."""
+        self.values = values
+        if self.dense is not None:
+            self.dense.put(self._flat, values)
+
+    def rows(self, act: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """(len(R), n) the rows R = nonzero(act) of A, in that order."""
+        if self.dense is not None:
+            return self.dense[R]
+        self._pos[R] = np.arange(len(R))
+        sel = act[self._row_of]
+        C = np.zeros((len(R), self.n))
+        C[self._pos[self._row_of[sel]], self._col_of[sel]] = self.values[self._entry[sel]]
+        return C
+
+    def product(self, z: np.ndarray) -> np.ndarray:
+        """A z (m,)."""
+        if self.dense is not None:
+            return self.dense @ z
+        return np.bincount(self.r, weights=self.values * z[self.c], minlength=self.m)
+
+
 def csc_with_map(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
                  ) -> tuple[sp.csc_matrix, np.ndarray]:
     """A CSC pattern from COO (rows, cols) without duplicates, and ``perm`` with
