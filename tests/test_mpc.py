@@ -222,7 +222,8 @@ def test_refine_returns_the_kkt_point(form, terminal):
         sol = coarse.solve()
         out = lay.refine(sol.x, sol.y, qp.q, qp.l, qp.u)
         if out is not None:
-            z, y, _ = out
+            z, y, _, violation = out
+            assert violation == pytest.approx(lay.row_violations(z).max(), abs=1e-12)
             tight = OsqpQp(qp.P, qp.q, qp.A, qp.l, qp.u,
                            osqp_settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000)).solve()
             w = slice(lay.nx, lay.nx + lay.nu)

@@ -95,8 +95,9 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg.lapack import dgesv as _dgesv
 
+from mjformation.controllers.active_set import SOLVED as SOLVED_EXACT
+from mjformation.controllers.active_set import ActiveSetQp
 from mjformation.controllers.base import (
     ACCELERATION,
     FALLBACK,
@@ -121,7 +122,6 @@ from mjformation.controllers.qp_barriers import (
 from mjformation.controllers.qp_osqp import (
     BACKUP_AVAILABLE,
     OsqpQp,
-    PatternRows,
     QpSolution,
     csc_with_map,
     osqp_settings,
@@ -129,6 +129,7 @@ from mjformation.controllers.qp_osqp import (
 from mjformation.numeric import einsum
 
 INF = np.inf
+FINITE_MAX = float(np.finfo(float).max)  # a multiplier above it (inf) is a failed solve
 OBJECTIVES = ("nominal", "min_norm")
 
 
@@ -416,19 +417,19 @@ class ClfCbfLayout:
         Mcl, P = self.M_cl, self.P_axis
         self._clf_map = np.vstack([P, Mcl.T @ P @ Mcl, self.two_Bt @ P @ Mcl, self.K_axis])
         self._pm_vmax = np.array([-self.model.max_velocity, self.model.max_velocity])[:, None]
-        # stage 0's exact active-set solve: P^-1 (diagonal) and the entries in row order
-        self._p_inv = 1.0 / self.stage_P[0].diagonal()
-        # the active rows of A, by one gather from a dense copy while A is small
-        self._rows = PatternRows(self.coo_r, self.coo_c, (self.m0, self.n0), 4096)
-        # R1 and R2 of one obstacle slot / pair are parallel rows (the same normal on the same
-        # inputs, coefficients G1 and G2 - (1 - gamma) G1): their rows and coefficients
-        self._twins: tuple[np.ndarray, np.ndarray, float, float] | None = None
+        # stage 0's exact active-set solve (P diagonal). R1 and R2 of one obstacle slot / pair
+        # are parallel rows (the same normal on the same inputs, coefficients G1 and
+        # G2 - (1 - gamma) G1): never held together
+        twins = None
         if o == 2 and N * K + M:
             nk = N * K
             r1 = np.concatenate([self.row_obs + np.arange(nk), self.row_pair + np.arange(M)])
             r2 = np.concatenate([self.row_obs + nk + np.arange(nk),
                                  self.row_pair + M + np.arange(M)])
-            self._twins = (r1, r2, float(self._c12[0]), float(self._c12[1]))
+            twins = (r1, r2, float(self._c12[0]), float(self._c12[1]))
+        p_diag = self.stage_P[0].diagonal()
+        self._exact = ActiveSetQp(self.coo_r, self.coo_c, (self.m0, self.n0), 0,
+                                  1.0 / p_diag, p_diag, twins=twins)
 
     def values(self, p: np.ndarray, v: np.ndarray, ref: RefSample, ref_velocity: np.ndarray,
                ) -> StepValues:
@@ -506,81 +507,18 @@ class ClfCbfLayout:
     def active_set_solve(self, vals: StepValues, lo: np.ndarray, hi: np.ndarray,
                          max_passes: int = 3
                          ) -> tuple[np.ndarray, np.ndarray, float, int] | None:
-        """The stage-0 QP's exact minimiser from a guessed active set, or None.
-
-        With the rows R held at their active bound (lo: at l, hi: at u), C z = b, the KKT
-        conditions of min 1/2 z'Pz + q'z (P diagonal, positive) are z = P^-1 (C' lam - q),
-        C P^-1 C' lam = b + C P^-1 q; lam >= 0 on l-active rows, <= 0 on u-active ones and
-        every other row within its bounds make z the unique minimiser (y = -lam in OSQP's
-        convention). Each pass drops the row with the most wrong-signed multiplier and adds
-        the violated rows, of two parallel twins (R1 and R2 of one slot) only the binding
-        one (:meth:`_twin_losers`). Returns (z, y, violation, passes) with the recomputed
-        violation <= 1e-6 (the rule for a polished OSQP answer), else None. Why: the guess is the
-        previous step's active set (a few rows, rarely changing), and one pass (~30 us) costs
-        a third of OSQP's update and solve; OSQP answers whenever the guess does not settle.
-        """
-        l, u = vals.l, vals.u
-        lo, hi = lo.copy(), hi.copy()
-        pinv_q = self._p_inv * vals.q
-        rows = self._rows
-        rows.load(vals.coo)
-        for passes in range(1, max_passes + 1):
-            act = lo | hi
-            R = np.flatnonzero(act)
-            k = len(R)
-            C = rows.rows(act, R)
-            side = hi[R]
-            CP = C * self._p_inv
-            rhs = np.where(side, u[R], l[R]) + C @ pinv_q
-            lam, info = _dgesv(CP @ C.T, rhs)[2:] if k else (rhs, 0)
-            lam_max = float(np.abs(lam).max(initial=0.0))
-            if info != 0 or not lam_max < INF:
-                return None  # dependent active rows
-            z = lam @ CP
-            z -= pinv_q
-            az = rows.product(z)
-            slam = np.where(side, -lam, lam)
-            wrong = k and slam.min() < -1e-9 * max(1.0, lam_max)
-            dl = l - az
-            du = az - u
-            worst_row = np.maximum(dl, du)  # > 0: violated
-            viol = worst_row > 1e-9
-            viol &= ~act
-            violated = viol.any()
-            if not (wrong or violated):
-                violation = max(float(worst_row.max(initial=0.0)), 0.0)
-                if not violation <= 1e-6:
-                    return None
-                y = np.zeros(self.m0)
-                y[R] = -lam
-                return z, y, violation, passes
-            if wrong:
-                worst = R[np.argmin(slam)]
-                lo[worst] = hi[worst] = False
-            if violated:
-                if self._twins is not None:
-                    lose = self._twin_losers(viol, act, dl)
-                    viol[lose] = False
-                    lo[lose] = False  # a held twin that loses is released
-                lo |= viol & (dl > 1e-9)
-                hi |= viol & (du > 1e-9)
-        return None
-
-    def _twin_losers(self, viol: np.ndarray, act: np.ndarray, dl: np.ndarray) -> np.ndarray:
-        """Rows to leave out of the next active set so that no two parallel rows (R1 and R2
-        of one slot or pair: the same normal on the same inputs) are held together, which
-        would make the KKT matrix singular: where a violated row's twin is held or violated
-        too, the one with the smaller violation per unit coefficient (l - A z) / c (about 0
-        for a held row) is left out; the other then implies it along that normal."""
-        assert self._twins is not None
-        r1, r2, c1, c2 = self._twins
-        v1, v2 = viol[r1], viol[r2]
-        both = (v1 | v2) & (v1 | act[r1]) & (v2 | act[r2])
-        if not both.any():
-            return r1[:0]
-        a, b = r1[both], r2[both]
-        return np.where(dl[a] / c1 >= dl[b] / c2, b, a)
-
+        """The stage-0 QP's exact minimiser from a guessed active set (lo: rows at l, hi: at
+        u), or None: :class:`ActiveSetQp` (z = P^-1 (C' lam - q) on the held rows C; of two
+        parallel twins only the binding one is held). Returns (z, y, violation, passes) with
+        the recomputed violation <= 1e-6 (the rule for a polished OSQP answer). Why: the
+        guess is the previous step's active set (a few rows, rarely changing), so one pass
+        usually decides, at a fraction of OSQP's update and solve; OSQP answers whenever the
+        guess does not settle."""
+        res = self._exact.solve(vals.coo, vals.q, vals.l, vals.u, lo.copy(), hi.copy(),
+                                FINITE_MAX, max_passes)
+        if res.status != SOLVED_EXACT or not res.violation <= 1e-6:
+            return None
+        return res.z, res.y, res.violation, res.passes
 
     def matrices(self, vals: StepValues, stage: int = 0) -> QpMatrices:
         """The full sparse QP of ``stage`` for these values (for tests and the bench)."""

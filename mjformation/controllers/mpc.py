@@ -117,6 +117,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgesv as _dgesv
 
+from mjformation.controllers.active_set import SOLVED as EXACT_SOLVED
+from mjformation.controllers.active_set import ActiveSetQp
 from mjformation.controllers.base import (
     ACCELERATION,
     FALLBACK,
@@ -785,16 +787,23 @@ class MpcProblem:
         self._mu_rows, self._mu_coef = self.coo_r[mu], self.coo[mu]
         assert np.all(self._mu_coef == [-1.0, -1.0, 1.0, 1.0])
         self._ineq = np.arange(self.m) >= nx
-        # the active rows of A, from a dense copy while A is small (condensed h = 1, 2:
-        # ~150 x 20) ...
+        # the active rows of A (numpy passes, sparse form), from a dense copy while A is small
         self._rows = PatternRows(self.coo_r, self.coo_c, (self.m, self.nz), 8192)
-        # ... whose stationarity check then uses the dense P (only the check's rounding differs)
-        self._P_dense = Pf.toarray() if self._rows.dense is not None else None
         # the rows holding the offsets lie in one block: one test says no offset is held
         self._mu_span = ((int(self._mu_rows.min()), int(self._mu_rows.max()) + 1) if nm
                          else (0, 0))
         # h = 1: H^-1 is one number per channel (a scalar product, the same bits as matmul)
         self._hinv_scalar = float(self._Hch_inv[0, 0]) if h == 1 else None
+        self._exact = None
+        if not nx:  # condensed: the compiled passes (W = z[:nu], H = kron(H_ch, I_Nd))
+            Hw = Pf.tocsr()[:nu, :nu].toarray()
+            if h == 1:
+                hinv, hess = np.full(nu, self._hinv_scalar), np.diag(Hw).copy()
+            else:
+                hinv, hess = np.kron(self._Hch_inv, np.eye(N * d)), Hw
+            self._exact = ActiveSetQp(self.coo_r, self.coo_c, (self.m, self.nz), 0, hinv, hess,
+                                      candidates=self._ineq, mu_rows=self._mu_rows,
+                                      mu_coef=self._mu_coef, mu_col0=nu)
         # read-only constants of every refine call (never written: only read or re-bound)
         self._mu_first = self._mu_rows[:, 0].copy()
         self._no_held = np.zeros(nm, bool)
@@ -811,10 +820,13 @@ class MpcProblem:
     def refine(self, x: np.ndarray | None, y: np.ndarray | None, q: np.ndarray, l: np.ndarray,
                u: np.ndarray, max_passes: int = 6,
                guess: tuple[np.ndarray, np.ndarray] | None = None
-               ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+               ) -> tuple[np.ndarray, np.ndarray, bool, float] | None:
         """The exact minimiser (z, y) of the hard QP with data (q, l, u) and this step's
         values, by a primal-dual active-set iteration from OSQP's iterate (x, y), or None;
-        the flag: the start guess was already the optimal active set.
+        then also a flag (the start guess was already the optimal active set) and the worst
+        row violation of z. The condensed form runs the compiled passes of
+        :mod:`~mjformation.controllers.active_set` (no states: the module's QP as it is); the
+        sparse form runs the same passes here in numpy.
 
         With the states eliminated (E = Z W + F, :meth:`_reduction`) and the active rows
         held at their active bound, C_W W + C_mu mu = b (b = l or u; C_W = C_E Z + C_W and
@@ -827,15 +839,14 @@ class MpcProblem:
         has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start:
         OSQP's own guess (l-active where A z - l < -y, u-active where u - A z < y), or
         ``guess`` = (l-active, u-active) (m,) masks (x, y unused; the controller's
-        active-set-first solve; refine may modify them). Small QPs (m nz <= 8192: the
-        condensed h = 1, 2) read the active rows off a dense copy of A instead of one gather
-        per pass. Each pass
-        drops the row whose multiplier has the most wrong sign and adds the violated ones; it
+        active-set-first solve; refine may modify them). Small QPs (m nz <= 8192) read the
+        active rows off a dense copy of A instead of one gather per pass. Each pass drops
+        the row whose multiplier has the most wrong sign and adds the violated ones; it
         ends when neither exists (primal and dual feasible, complementary), or gives up after
         ``max_passes`` or on a (nearly) dependent active set (e.g. an agent wedged between two
         obstacles: more active rows than inputs). The answer is checked once more in the full
         space: the stationarity P z + q + A'y = 0 (dynamics multipliers recovered from the
-        state columns) to 1e-7 relative; the caller's trust rule then recomputes the rows'
+        state columns) to 1e-7 relative; the caller's trust rule then reads the rows'
         violation. Why: when OSQP's polishing fails, ADMM needs hundreds of iterations to
         tell a nearly active row (slack ~1e-3: a low-authority step-1 row, or the point row of
         step h beside the active look-ahead row, the two ends of the braking segment) from an
@@ -854,22 +865,25 @@ class MpcProblem:
             hi = ineq & (u - az < y)
         elif nx:
             lo, hi = ineq & guess[0], ineq & guess[1]
-        else:  # condensed: every row is an inequality (the masks are taken over, not copied)
+        else:  # condensed: every row is an inequality (the masks are taken over, modified)
             lo, hi = guess
-        if nx:
-            zf = np.zeros(self.nz)
-            pr, pc, pv = self._P_coo
-            zf[:nx] = self._from_channels(self._Phi @ self._to_channels(l[:nx]))  # F
-            g = np.bincount(pr, weights=pv * zf[pc], minlength=self.nz) + q
-            gw = g[w0:w1] + (self._G.T @ self._to_channels(g[:nx])).ravel()
-        else:  # condensed: no states, zf = 0
+        if self._exact is not None:  # condensed
             g = q
-            gw = q[w0:w1]
+            lam_cap = 1e6 * max(1.0, float(_amax(np.abs(g), initial=0.0)))
+            res = self._exact.solve(coo, g, l, u, lo, hi, lam_cap, max_passes)
+            if res.status != EXACT_SOLVED:
+                return None
+            return res.z, res.y, res.first, res.violation
+        # the sparse form: the same passes in numpy, with the states eliminated per channel
+        zf = np.zeros(self.nz)
+        pr, pc, pv = self._P_coo
+        zf[:nx] = self._from_channels(self._Phi @ self._to_channels(l[:nx]))  # F
+        g = np.bincount(pr, weights=pv * zf[pc], minlength=self.nz) + q
+        gw = g[w0:w1] + (self._G.T @ self._to_channels(g[:nx])).ravel()
         hg = self._hinv(gw)
         big = None  # 1e6 max(1, |g|_inf), only needed when the solution exceeds 1e6
         rows = self._rows
         rows.load(coo)
-        small = rows.dense is not None
         mu_rows = self._mu_rows
         mu_a, mu_b = self._mu_span
         # offsets whose rows have bounds (the pair in range: all four rows); the others stay 0
@@ -886,12 +900,10 @@ class MpcProblem:
             C = rows.rows(act, R)
             side = hi[R]
             b = np.where(hi, u, l)[R]
-            CW = C[:, w0:w1]
-            if nx:
-                ce = np.flatnonzero(C[:, :nx].any(axis=0))  # the few states the rows touch
-                Ce = C[:, ce]
-                CW = CW + Ce @ self._Z[ce]
-                b -= Ce @ zf[ce]
+            ce = np.flatnonzero(C[:, :nx].any(axis=0))  # the few states the rows touch
+            Ce = C[:, ce]
+            CW = C[:, w0:w1] + Ce @ self._Z[ce]
+            b -= Ce @ zf[ce]
             if nm:  # the offsets an active row holds (mu_m sits in the 4 rows of pair m)
                 if _any(act[mu_a:mu_b]):
                     held = act[mu_rows].any(axis=1)
@@ -918,12 +930,11 @@ class MpcProblem:
                 # more active rows than inputs): left to ADMM and the interior-point backup
                 return None
             lam = sol[:k]
-            z = zf.copy() if nx else np.zeros(self.nz)  # (condensed: zf = 0)
+            z = zf.copy()
             W = lam @ X
             W -= hg
             z[w0:w1] = W
-            if nx:
-                z[:nx] += self._from_channels(self._G @ W.reshape(self.h, -1))
+            z[:nx] += self._from_channels(self._G @ W.reshape(self.h, -1))
             if ku:
                 z[w1 + used] = sol[k:]  # a free mu stays 0 here
             az = rows.product(z)
@@ -940,8 +951,10 @@ class MpcProblem:
             viol &= ineq ^ act  # the inequality rows not held (act lies within ineq)
             violated = _any(viol)
             if not (wrong or violated):
-                out = self._refined_duals(z, q, R, lam, C if small else None)
-                return None if out is None else (*out, first)
+                out = self._refined_duals(z, q, R, lam)
+                if out is None:
+                    return None
+                return (*out, first, float(_amax(self.row_violations(out[0]), initial=0.0)))
             first = False
             if wrong:
                 worst = R[np.argmin(slam)]
@@ -963,35 +976,21 @@ class MpcProblem:
         z[self.nx + self.nu + free] = mid
         az[rows] += self._mu_coef[free] * mid[:, None]
 
-    def _refined_duals(self, z: np.ndarray, q: np.ndarray, R: np.ndarray, lam: np.ndarray,
-                       C: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    def _refined_duals(self, z: np.ndarray, q: np.ndarray, R: np.ndarray, lam: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray] | None:
         """(z, y) in OSQP's sign convention (P z + q + A'y = 0; y <= 0 on l-active rows):
         y = -lam on the active rows R, the dynamics multipliers from the state columns
         (M_E' y_dyn = -(P z + q + A_R' y_R)_E, per channel with Phi'), and None unless the
-        whole stationarity residual is below 1e-7 of its largest term. C (k, nz): the active
-        rows from the dense copy of A (small condensed QPs: no states; dense products instead
-        of the COO sums, which changes only the rounding of the check)."""
+        whole stationarity residual is below 1e-7 of its largest term."""
         nx = self.nx
         y = np.zeros(self.m)
-        neg = -lam
-        y[R] = neg
-        if C is not None and not nx:
-            ga = np.empty((2, self.nz))  # [P z + q; A'y]
-            np.matmul(self._P_dense, z, out=ga[0])
-            ga[0] += q
-            np.matmul(neg, C, out=ga[1])  # (neg = y[R])
-            res = ga[0] + ga[1]
-            scale = max(1.0, float(_amax(np.abs(ga, out=ga), axis=None)))
-            if _amax(np.abs(res, out=res)) > 1e-7 * scale:
-                return None
-            return z, y
+        y[R] = -lam
         pr, pc, pv = self._P_coo
         grad = np.bincount(pr, weights=pv * z[pc], minlength=self.nz) + q
         aty = np.bincount(self.coo_c, weights=self.coo * y[self.coo_r], minlength=self.nz)
-        if nx:
-            r = self._to_channels(grad[:nx] + aty[:nx])
-            y[:nx] = -self._from_channels(self._Phi.T @ r)
-            aty = np.bincount(self.coo_c, weights=self.coo * y[self.coo_r], minlength=self.nz)
+        r = self._to_channels(grad[:nx] + aty[:nx])
+        y[:nx] = -self._from_channels(self._Phi.T @ r)
+        aty = np.bincount(self.coo_c, weights=self.coo * y[self.coo_r], minlength=self.nz)
         scale = max(1.0, float(np.abs(grad).max()), float(np.abs(aty).max()))
         if np.abs(grad + aty).max() > 1e-7 * scale:
             return None
@@ -1833,7 +1832,7 @@ class MpcController(Controller):
         exact = lay.refine(None, None, q, lay.l, lay.u, guess=guess)
         sol = None
         if exact is not None:
-            violation = float(_amax(lay.row_violations(exact[0]), initial=0.0))
+            violation = exact[3]
             if violation <= 1e-6:
                 sol = QpSolution(x=exact[0], y=exact[1], status="solved (active set)",
                                  status_val=0, iterations=0, solve_time=0.0, trusted=True,

@@ -152,7 +152,8 @@ class OsqpQp:
         otherwise repeats its equilibration at every matrix update, which is half of an
         update's cost (MPC h = 10: 225 vs 98 us); each step then costs four elementwise
         products. Termination is judged on the scaled problem; the trust rule's violation
-        check is in the original units; refine: ``refine(x, y, q, l, u) -> (x, y) | None``, an
+        check is in the original units; refine: ``refine(x, y, q, l, u) -> (x, y, first, ..) |
+        None``, an
         exact solve from phase 1's iterate (x, y) and this problem's current vectors when
         OSQP's polishing failed (module docstring; the caller's A values must be the ones
         last given to ``update``), counted in ``refined``.
@@ -164,7 +165,7 @@ class OsqpQp:
                  coarse_eps: float | tuple[float, ...] | None = None,
                  polish_violation: float = 1e-6, rho_reset_factor: float = 5.0,
                  backup: bool = False, static_scaling: bool = False,
-                 refine: Callable[..., tuple[np.ndarray, np.ndarray] | None] | None = None):
+                 refine: Callable[..., tuple | None] | None = None):
         self.P = sp.triu(sp.csc_matrix(P), format="csc")
         self.P.sort_indices()
         self.A = sp.csc_matrix(A, copy=True)
