@@ -145,3 +145,24 @@ def test_sweep_tables_per_metric_do_not_overwrite_each_other(tmp_path):
     table = (tmp_path / "results_hinf_index_applied.md").read_text()
     assert "hinf.index_applied" in table and "3e-05" in table and "shape_error_mean" in table
     assert (tmp_path / "sweep_hinf_index_applied.png").exists()
+
+
+def test_thesis_row_overrides_and_the_text_draw():
+    """The two per-row deviations (docs/thesis.md) land on their rows only: wave amplitude
+    0.4 on wave / LQR, margin 2 on wave / many / MPC h=10 (not on its wave / one or shifting
+    wave twins); the thesis text's second wave / many / MPC h=1 draw is put beside that row."""
+    from mjformation.campaign.compare import add_thesis_columns
+
+    marked = {(s.tags["trajectory"], s.tags["obstacles"], s.tags["row"]): s.overrides
+              for s in compare_specs("thesis") if "note" in s.tags}
+    assert set(marked) == {("wave", "none", "LQR"), ("wave", "many", "MPC h=10")}
+    assert "mpc_thesis.margin=2" in marked[("wave", "many", "MPC h=10")]
+    assert "reference.amplitude=0.4" in marked[("wave", "none", "LQR")]
+    rows = [{"trajectory": "wave", "obstacles": "many", "row": "MPC h=1", "distance": 162.34,
+             "energy": 178.106, "time_s": 0.05},
+            {"trajectory": "wave", "obstacles": "one", "row": "MPC h=1", "distance": 165.0,
+             "energy": 140.0, "time_s": 0.05}]
+    add_thesis_columns(rows)
+    assert "187.48" in rows[0]["note"] and "1.000 / 0.950" in rows[0]["note"]
+    assert rows[0]["energy_ratio"] == pytest.approx(178.106 / 209.53)  # the stored draw
+    assert "note" not in rows[1]

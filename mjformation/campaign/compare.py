@@ -19,7 +19,7 @@ from typing import Any
 
 from mjformation.campaign.grid import resolve_scenario
 from mjformation.campaign.spec import RunSpec
-from mjformation.campaign.thesis_results import RANDOM_ROWS, THESIS
+from mjformation.campaign.thesis_results import RANDOM_ROWS, THESIS, THESIS_TEXT_DRAWS
 
 TRAJECTORIES = ("straight", "wave", "shifting_wave")
 OBSTACLE_SETS = ("none", "one", "many")
@@ -42,14 +42,23 @@ _DEFAULT_ROWS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 PRESETS = ("thesis", "default")
 
-# Per-row deviations of the thesis preset from the spec, each with the evidence for it.
-# The thesis' stored LQR wave result (169.70 / 40.30) is reproduced by a wave of amplitude 0.4
-# (169.82 / 40.73), not the spec's 0.6 (220.5 / 49.7, which the CLF and MPC wave rows do
-# match exactly): its LQR run used another version of wave_5_200_8. docs/thesis.md has the
-# amplitude scan.
-THESIS_ROW_OVERRIDES: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
-    ("wave", "LQR"): (("reference.amplitude=0.4",),
-                      "wave amplitude 0.4: the thesis' LQR wave result matches it, not 0.6"),
+# Per-row deviations of the thesis preset from the spec, each with the evidence for it
+# (docs/thesis.md, "Reproducing the published numbers"), keyed by (trajectory, obstacles, row):
+# * wave / none / LQR: the stored result (169.70 / 40.30) is reproduced by a wave of amplitude
+#   0.4 (169.82 / 40.73), not the spec's 0.6 (220.5 / 49.7, which the CLF and MPC wave rows
+#   match exactly): that run used another version of wave_5_200_8 (amplitude scan);
+# * wave / many / MPC h=10: the stored result (211.82 / 234.98) is reproduced by an obstacle
+#   margin of 2 (211.70 / 234.2, 8 seeds), not the spec's 1 (208.9 / 217.2: 15 of our seed
+#   standard deviations off in energy, and the distance, which the noise moves by ~0.02, 1.4 %
+#   off). The thesis' code and the other h = 10 obstacle rows (within 1 % at margin 1) leave
+#   no other reading (margin scan and the hypotheses tried).
+THESIS_ROW_OVERRIDES: dict[tuple[str, str, str], tuple[tuple[str, ...], str]] = {
+    ("wave", "none", "LQR"): (("reference.amplitude=0.4",),
+                              "wave amplitude 0.4: the thesis' LQR wave result matches it, "
+                              "not 0.6"),
+    ("wave", "many", "MPC h=10"): (("mpc_thesis.margin=2",),
+                                   "obstacle margin 2: the thesis' stored run matches it, "
+                                   "not 1 (margin 1: 208.9 / 217.2)"),
 }
 
 
@@ -73,8 +82,8 @@ def compare_specs(preset: str, trajectories: Sequence[str] = TRAJECTORIES,
                 ctrl, ov = table[row]
                 scenario = resolve_scenario(f"{traj}_{obs}")
                 tags = {"trajectory": traj, "obstacles": obs, "row": row, "preset": preset}
-                if preset == "thesis" and (traj, row) in THESIS_ROW_OVERRIDES:
-                    extra, note = THESIS_ROW_OVERRIDES[(traj, row)]
+                if preset == "thesis" and (traj, obs, row) in THESIS_ROW_OVERRIDES:
+                    extra, note = THESIS_ROW_OVERRIDES[(traj, obs, row)]
                     ov = tuple(ov) + extra
                     tags["note"] = note
                 n_seeds = seeds if (preset == "thesis" and row in RANDOM_ROWS) else 1
@@ -148,6 +157,12 @@ def add_thesis_columns(rows: list[dict[str, Any]]) -> None:
             if r.get("n_seeds", 1) > 1 and r.get("energy_std"):
                 # how many of our seed-to-seed standard deviations the thesis' one draw is off
                 r["thesis_energy_z"] = (energy - r["energy"]) / r["energy_std"]
+            text = THESIS_TEXT_DRAWS.get((r.get("obstacles"), r.get("trajectory"), r.get("row")))
+            if text is not None:
+                sec, d2, e2 = text
+                r["note"] = (f"the thesis text ({sec}) prints another draw of this row, {d2} / "
+                             f"{e2}: ours / it {r['distance'] / d2:.3f} / "
+                             f"{r['energy'] / e2:.3f}")
             tol = 0.10 if r["row"] in RANDOM_ROWS else 0.05
             r["tolerance"] = tol
             r["within_tolerance"] = bool(abs(r["distance_ratio"] - 1) <= tol

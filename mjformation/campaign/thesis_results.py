@@ -37,3 +37,13 @@ THESIS: dict[tuple[str, str, str], tuple[float, float, float]] = {
 
 # Rows whose thesis run was random (LQR: random start; MPC: velocity noise): 10 % target.
 RANDOM_ROWS = ("LQR", "MPC h=1", "MPC h=10")
+
+# Second draws of a random row printed in the thesis text, beside the stored file's one
+# (same keys; (section, units travelled, energy)). Section 4.3.2.A (wave, many obstacles,
+# MPC h = 1) prints 162.34 / 187.48, while the stored file has 162.32 / 209.53 (which the text
+# prints under 4.3.2.B, "shifting wave", with a wave distance): one configuration, two noise
+# draws 11 % apart in energy. Reported beside the row (note); the target is read on the
+# stored file's draw.
+THESIS_TEXT_DRAWS: dict[tuple[str, str, str], tuple[str, float, float]] = {
+    ("many", "wave", "MPC h=1"): ("4.3.2.A", 162.34, 187.48),
+}
