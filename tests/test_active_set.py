@@ -72,12 +72,11 @@ def test_random_qps_match_osqp(dense):
         lo, hi = np.abs(az - l) < 1e-7, np.abs(az - u) < 1e-7
         if np.linalg.matrix_rank(A[lo | hi]) < (lo | hi).sum():
             continue  # (a degenerate vertex: more active rows than variables)
-        res = qp.solve(v, g, l, u, lo, hi)
+        res = qp.solve(v, g, l, u, hi.astype(float) - lo)
         assert res.status == SOLVED and res.passes == 1 and res.first
         np.testing.assert_allclose(res.z, z_ref, atol=1e-6)
         check_kkt(A, H, g, l, u, res.z, res.y)
-        res = qp.solve(v, g, l, u, np.zeros(len(l), bool), np.zeros(len(l), bool),
-                       max_passes=30)
+        res = qp.solve(v, g, l, u, np.zeros(len(l)), max_passes=30)
         assert res.status in (SOLVED, MAX_PASSES, DEPENDENT)
         if res.status == SOLVED:
             from_empty += 1
@@ -99,7 +98,7 @@ def test_a_dependent_active_set_is_reported():
     l, u = np.array([-INF, -INF]), np.array([1.0, 1.0])
     r, c, v = coo(A)
     qp = ActiveSetQp(r, c, A.shape, 0, np.ones(2), np.ones(2))
-    res = qp.solve(v, g, l, u, np.zeros(2, bool), np.ones(2, bool))
+    res = qp.solve(v, g, l, u, np.ones(2))  # (both u-active)
     assert res.status == DEPENDENT and np.all(np.isfinite(res.z))
 
 
@@ -112,7 +111,7 @@ def test_twins_are_never_held_together():
     r, c, v = coo(A)
     qp = ActiveSetQp(r, c, A.shape, 0, np.ones(2), np.ones(2),
                      twins=(np.array([0]), np.array([1]), 1.0, 3.0))
-    res = qp.solve(v, g, l, u, np.zeros(3, bool), np.zeros(3, bool))
+    res = qp.solve(v, g, l, u, np.zeros(3))
     assert res.status == SOLVED
     assert not (res.y[0] < 0 and res.y[1] < 0)
     np.testing.assert_allclose(res.z, [-0.3, 0.5], atol=1e-12)  # -0.9 / 3 > -0.5 binds
@@ -125,7 +124,7 @@ def test_a_pass_limit_is_reported():
     g *= 20.0  # far outside the box: many rows to add
     r, c, v = coo(A)
     qp = ActiveSetQp(r, c, A.shape, 0, 1.0 / np.diag(H), np.diag(H))
-    res = qp.solve(v, g, l, u, np.zeros(len(l), bool), np.zeros(len(l), bool), max_passes=1)
+    res = qp.solve(v, g, l, u, np.zeros(len(l)), max_passes=1)
     assert res.status == MAX_PASSES
 
 
@@ -144,7 +143,7 @@ def test_plane_offsets(crossing):
     r, c, v = coo(A)
     qp = ActiveSetQp(r, c, A.shape, 0, np.ones(4), np.ones(4), mu_rows=np.array([[0, 1, 2, 3]]),
                      mu_coef=np.array([[-1.0, -1.0, 1.0, 1.0]]), mu_col0=4)
-    res = qp.solve(v, g, l, u, np.zeros(4, bool), np.zeros(4, bool))
+    res = qp.solve(v, g, l, u, np.zeros(4))
     assert res.status == SOLVED and res.violation <= 1e-12
     H = np.zeros((5, 5))
     H[:4, :4] = Hw

@@ -378,12 +378,12 @@ def test_active_set_solve_never_holds_two_parallel_twins():
     for speed in np.linspace(0.5, 1.5, 11):  # (faster: the hard QP is infeasible)
         p, v = np.array([[0.0, 0.0]]), np.array([[speed, 0.0]])
         vals = lay.values(p, v, ref, ref.velocities)
-        none = np.zeros(lay.m0, bool)
+        none = np.zeros(lay.m0)  # no row in the guess
         z0 = -vals.q / lay.stage_P[0].diagonal()  # the unconstrained minimiser: u_nom, s = 0
         az = np.bincount(lay.coo_r, weights=vals.coo * z0[lay.coo_c], minlength=lay.m0)
         r1, r2 = lay.row_obs, lay.row_obs + lay.N * lay.K
         both += bool(az[r1] < vals.l[r1] - 1e-9 and az[r2] < vals.l[r2] - 1e-9)
-        out = lay.active_set_solve(vals, none, none, max_passes=6)
+        out = lay.active_set_solve(vals, none, max_passes=6)
         assert out is not None
         z, y, violation, _ = out
         assert violation <= 1e-6 and not (y[r1] < 0 and y[r2] < 0)

@@ -82,18 +82,33 @@ def _apply_hinv(hinv_diag, hinv, x, out):
 
 @njit(cache=True)
 def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess, g, l, u,
-                      lo, hi, cand, mu_rows, mu_coef, mu_col0, twin_r1, twin_r2, twin_c1,
-                      twin_c2, lam_cap, max_passes):
+                      y0, cand, mu_rows, mu_coef, mu_col0, twin_r1, twin_r2, twin_c1,
+                      twin_c2, cap_scale, max_passes):
     """See the module docstring. A (m, n) CSR (indptr (m+1,), indices, data); W =
     z[w0:w0+nw]; H^-1 as ``hinv_diag`` (nw,) or, when that is empty, ``hinv`` (nw, nw); H
     for the stationarity check as ``hess`` (1, nw) (its diagonal) or (nw, nw) alike; g (n,);
-    lo / hi (m,) the guessed l- / u-active rows (modified); cand (m,) the rows that may be
-    active; mu_rows / mu_coef (nm, 4) the offsets' rows and coefficients, mu_col0 the column
-    of mu_0; twins: rows r1[t], r2[t] parallel, c1[t], c2[t] their coefficients along the
-    common normal; lam_cap: a solve with a multiplier above it counts as a dependent active
-    set. Returns (status, z, y, violation, passes, first)."""
+    y0 (m,) the guess as multipliers (OSQP's sign convention): l-active where y0 < -tol,
+    u-active where y0 > tol (tol = 1e-9 max(1, |y0|_inf)), on rows that may be active (cand
+    (m,)) and whose bound is finite; mu_rows / mu_coef (nm, 4) the offsets' rows and
+    coefficients, mu_col0 the column of mu_0; twins: rows r1[t], r2[t] parallel, c1[t],
+    c2[t] their coefficients along the common normal; a solve with a multiplier above
+    cap_scale max(1, |g|_inf) counts as a dependent active set. Returns (status, z, y,
+    violation, passes, first)."""
     nm = mu_rows.shape[0]
     nt = twin_r1.shape[0]
+    tol, gmax = 1.0, 1.0
+    for r in range(m):
+        tol = max(tol, abs(y0[r]))
+    tol *= 1e-9
+    for i in range(n):
+        gmax = max(gmax, abs(g[i]))
+    lam_cap = cap_scale * gmax
+    lo = np.zeros(m, np.bool_)
+    hi = np.zeros(m, np.bool_)
+    for r in range(m):
+        if cand[r]:
+            lo[r] = y0[r] < -tol and l[r] > -INF
+            hi[r] = y0[r] > tol and u[r] < INF
     diag = hinv_diag.shape[0] > 0
     z = np.zeros(n)
     y = np.zeros(m)
@@ -172,7 +187,7 @@ def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess
         for a in range(kk):
             if not abs(sol[a]) <= smax:  # (NaN-safe)
                 smax = abs(sol[a])
-        if not ok or not smax <= lam_cap:
+        if not ok or not smax <= lam_cap or smax == INF:  # (NaN fails the first test)
             return DEPENDENT, z, y, INF, it + 1, False
         # z: W = lam X - H^-1 g_W, held offsets from the solve, free ones midway
         z[:] = 0.0
@@ -309,13 +324,15 @@ class ActiveSetQp:
                           np.broadcast_to(np.asarray(c2, float), (nt,)).copy())
 
     def solve(self, values: np.ndarray, g: np.ndarray, l: np.ndarray, u: np.ndarray,
-              lo: np.ndarray, hi: np.ndarray, lam_cap: float = INF, max_passes: int = 6
-              ) -> ActiveSetResult:
+              y0: np.ndarray, cap_scale: float = INF, max_passes: int = 6) -> ActiveSetResult:
         """The QP with A's values (nnz,) in COO order, cost g (n,), bounds l, u (m,), from the
-        guess lo, hi (m,) bool (modified)."""
+        active set that the multipliers y0 (m,) mark (OSQP's sign convention; e.g. the
+        previous step's answer)."""
         r1, r2, c1, c2 = self.twins
+        f = np.ascontiguousarray  # one compiled signature: contiguous float64 arrays
         out = active_set_kernel(self.indptr, self.indices, values[self.order], self.m, self.n,
-                                self.w0, self.nw, self.hinv_diag, self.hinv, self.hess, g, l, u,
-                                lo, hi, self.cand, self.mu_rows, self.mu_coef, self.mu_col0,
-                                r1, r2, c1, c2, float(lam_cap), int(max_passes))
+                                self.w0, self.nw, self.hinv_diag, self.hinv, self.hess,
+                                f(g, float), f(l, float), f(u, float), f(y0, float), self.cand,
+                                self.mu_rows, self.mu_coef, self.mu_col0, r1, r2, c1, c2,
+                                float(cap_scale), int(max_passes))
         return ActiveSetResult(*out)

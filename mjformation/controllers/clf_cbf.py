@@ -129,7 +129,6 @@ from mjformation.controllers.qp_osqp import (
 from mjformation.numeric import einsum
 
 INF = np.inf
-FINITE_MAX = float(np.finfo(float).max)  # a multiplier above it (inf) is a failed solve
 OBJECTIVES = ("nominal", "min_norm")
 
 
@@ -504,18 +503,17 @@ class ClfCbfLayout:
         return StepValues(q=q, l=lu[0], u=lu[1], u_nom=u_nom.reshape(N, d), clf_scale=nu_s,
                           coo=coo, perm=self.perm0)
 
-    def active_set_solve(self, vals: StepValues, lo: np.ndarray, hi: np.ndarray,
-                         max_passes: int = 3
+    def active_set_solve(self, vals: StepValues, y0: np.ndarray, max_passes: int = 3
                          ) -> tuple[np.ndarray, np.ndarray, float, int] | None:
-        """The stage-0 QP's exact minimiser from a guessed active set (lo: rows at l, hi: at
-        u), or None: :class:`ActiveSetQp` (z = P^-1 (C' lam - q) on the held rows C; of two
-        parallel twins only the binding one is held). Returns (z, y, violation, passes) with
-        the recomputed violation <= 1e-6 (the rule for a polished OSQP answer). Why: the
-        guess is the previous step's active set (a few rows, rarely changing), so one pass
-        usually decides, at a fraction of OSQP's update and solve; OSQP answers whenever the
-        guess does not settle."""
-        res = self._exact.solve(vals.coo, vals.q, vals.l, vals.u, lo.copy(), hi.copy(),
-                                FINITE_MAX, max_passes)
+        """The stage-0 QP's exact minimiser from the active set that the multipliers y0 mark
+        (the previous answer's: rows with y0 < 0 at l, y0 > 0 at u), or None:
+        :class:`ActiveSetQp` (z = P^-1 (C' lam - q) on the held rows C; of two parallel twins
+        only the binding one is held). Returns (z, y, violation, passes) with the recomputed
+        violation <= 1e-6 (the rule for a polished OSQP answer). Why: the guess is the
+        previous step's active set (a few rows, rarely changing), so one pass usually
+        decides, at a fraction of OSQP's update and solve; OSQP answers whenever the guess
+        does not settle."""
+        res = self._exact.solve(vals.coo, vals.q, vals.l, vals.u, y0, INF, max_passes)
         if res.status != SOLVED_EXACT or not res.violation <= 1e-6:
             return None
         return res.z, res.y, res.violation, res.passes
@@ -607,7 +605,7 @@ class ClfCbfController(Controller):
     def _build(self, pairs: PairPattern) -> None:
         self.layout = ClfCbfLayout(self.model, self.params, self.table, pairs)
         self.qps = [None, None, None]
-        self._active: tuple[np.ndarray, np.ndarray] | None = None  # stage 0's (lo, hi)
+        self._active: np.ndarray | None = None  # stage 0's last exact multipliers
         self._wait = self._backoff = 0  # steps until the guess is tried again, after misses
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # its (z, y): OSQP's start
         prm = self.params
@@ -662,7 +660,7 @@ class ClfCbfController(Controller):
         self._wait -= 1
         if self._active is not None and self.params.active_set and self._wait <= 0:
             t0 = time.perf_counter()
-            exact = lay.active_set_solve(vals, *self._active)
+            exact = lay.active_set_solve(vals, self._active)
             solve_time = time.perf_counter() - t0
             self._backoff = 0 if exact is not None else min(max(2 * self._backoff, 1), 16)
             self._wait = self._backoff + 1 if self._backoff else 0
@@ -699,8 +697,8 @@ class ClfCbfController(Controller):
 
     def _remember(self, z: np.ndarray, y: np.ndarray) -> None:
         """The next step's guess: the rows active at this stage-0 answer (by the sign of its
-        multipliers), and the answer as OSQP's warm start should the guess fail."""
-        self._active = (y < -1e-9, y > 1e-9)
+        multipliers y), and the answer as OSQP's warm start should the guess fail."""
+        self._active = y
         self._last = (z, y)
 
     def _ref_velocity(self, ref: RefSample) -> np.ndarray:

@@ -819,7 +819,7 @@ class MpcProblem:
 
     def refine(self, x: np.ndarray | None, y: np.ndarray | None, q: np.ndarray, l: np.ndarray,
                u: np.ndarray, max_passes: int = 6,
-               guess: tuple[np.ndarray, np.ndarray] | None = None
+               guess: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, bool, float] | None:
         """The exact minimiser (z, y) of the hard QP with data (q, l, u) and this step's
         values, by a primal-dual active-set iteration from OSQP's iterate (x, y), or None;
@@ -836,21 +836,21 @@ class MpcProblem:
             [[C_W H^-1 C_W', C_mu], [C_mu', 0]] [lam; mu] = [b + C_W H^-1 g; g_mu]
 
         (mu only where an active row holds it; a free mu goes midway into its interval: it
-        has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start:
-        OSQP's own guess (l-active where A z - l < -y, u-active where u - A z < y), or
-        ``guess`` = (l-active, u-active) (m,) masks (x, y unused; the controller's
-        active-set-first solve; refine may modify them). Small QPs (m nz <= 8192) read the
-        active rows off a dense copy of A instead of one gather per pass. Each pass drops
-        the row whose multiplier has the most wrong sign and adds the violated ones; it
-        ends when neither exists (primal and dual feasible, complementary), or gives up after
-        ``max_passes`` or on a (nearly) dependent active set (e.g. an agent wedged between two
-        obstacles: more active rows than inputs). The answer is checked once more in the full
-        space: the stationarity P z + q + A'y = 0 (dynamics multipliers recovered from the
-        state columns) to 1e-7 relative; the caller's trust rule then reads the rows'
-        violation. Why: when OSQP's polishing fails, ADMM needs hundreds of iterations to
-        tell a nearly active row (slack ~1e-3: a low-authority step-1 row, or the point row of
-        step h beside the active look-ahead row, the two ends of the braking segment) from an
-        active one, or to settle multipliers that alternate along a chain of active point
+        has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start: OSQP's own
+        guess (l-active where A z - l < -y, u-active where u - A z < y), or ``guess`` (m,)
+        multipliers (x, y unused; the controller's active-set-first solve: the previous exact
+        answer's, shifted): l-active where < -1e-9 max(1, |guess|_inf), u-active where > that, and
+        only rows with a finite bound there. Small QPs (m nz <= 8192) read the active rows off a
+        dense copy of A instead of one gather per pass. Each pass drops the row whose multiplier has
+        the most wrong sign and adds the violated ones; it ends when neither exists (primal and dual
+        feasible, complementary), or gives up after ``max_passes`` or on a (nearly) dependent active
+        set (e.g. an agent wedged between two obstacles: more active rows than inputs). The answer
+        is checked once more in the full space: the stationarity P z + q + A'y = 0 (dynamics
+        multipliers recovered from the state columns) to 1e-7 relative; the caller's trust rule then
+        reads the rows' violation. Why: when OSQP's polishing fails, ADMM needs hundreds of
+        iterations to tell a nearly active row (slack ~1e-3: a low-authority step-1 row, or the
+        point row of step h beside the active look-ahead row, the two ends of the braking segment)
+        from an active one, or to settle multipliers that alternate along a chain of active point
         rows; a few exact passes do it (median 2, ~0.25 ms for h = 10 on wave_many).
         """
         if self._Hch_inv is None:
@@ -859,21 +859,18 @@ class MpcProblem:
         w0, w1 = nx, nx + nu
         coo = self.coo
         ineq = self._ineq
-        if guess is None:
+        if guess is None:  # OSQP's guess from its iterate, as +-1 multipliers
             az = np.bincount(self.coo_r, weights=coo * x[self.coo_c], minlength=m)
-            lo = ineq & (az - l < -y)
-            hi = ineq & (u - az < y)
-        elif nx:
-            lo, hi = ineq & guess[0], ineq & guess[1]
-        else:  # condensed: every row is an inequality (the masks are taken over, modified)
-            lo, hi = guess
+            guess = (u - az < y).astype(float) - (az - l < -y)
         if self._exact is not None:  # condensed
-            g = q
-            lam_cap = 1e6 * max(1.0, float(_amax(np.abs(g), initial=0.0)))
-            res = self._exact.solve(coo, g, l, u, lo, hi, lam_cap, max_passes)
+            res = self._exact.solve(coo, q, l, u, guess, 1e6, max_passes)
             if res.status != EXACT_SOLVED:
                 return None
             return res.z, res.y, res.first, res.violation
+        # (a row whose bound is infinite, out of range, cannot be held)
+        tol = 1e-9 * max(1.0, float(_amax(np.abs(guess), initial=0.0)))
+        lo = ineq & (guess < -tol) & (l > -INF)
+        hi = ineq & (guess > tol) & (u < INF)
         # the sparse form: the same passes in numpy, with the states eliminated per channel
         zf = np.zeros(self.nz)
         pr, pc, pv = self._P_coo
@@ -1826,10 +1823,7 @@ class MpcController(Controller):
         if self._wait > 0:
             return None
         self.active_set_tries += 1
-        tol = 1e-9 * max(1.0, float(_amax(np.abs(y0), initial=0.0)))
-        # (a row whose bound is now infinite, out of range, cannot be held)
-        guess = ((y0 < -tol) & (lay.l > -INF), (y0 > tol) & (lay.u < INF))
-        exact = lay.refine(None, None, q, lay.l, lay.u, guess=guess)
+        exact = lay.refine(None, None, q, lay.l, lay.u, guess=y0)
         sol = None
         if exact is not None:
             violation = exact[3]
