@@ -153,3 +153,15 @@ def test_plane_offsets(crossing):
     else:
         np.testing.assert_allclose(res.z[:4], [-1.0, -1.0, 1.0, 1.0], atol=1e-12)
         assert res.z[4] == pytest.approx(0.0) and np.all(res.y == 0.0)  # midway in [-3/4, 3/4]
+
+
+def test_a_nan_row_is_never_solved():
+    """A NaN entry in a row the guess does not hold (e.g. from a broken geometry query): the
+    answer is not trusted (no SOLVED with the row ignored)."""
+    g = np.array([-1.0, 0.0])
+    A = np.array([[1.0, 0.0], [0.0, np.nan]])
+    l, u = np.array([-INF, -1.0]), np.array([0.5, 1.0])
+    r, c, v = coo(A)
+    qp = ActiveSetQp(r, c, A.shape, 0, np.ones(2), np.ones(2))
+    res = qp.solve(v, g, l, u, np.array([1.0, 0.0]))
+    assert res.status != SOLVED and res.violation == INF

@@ -183,11 +183,14 @@ def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess
                         K[a, k + q] = mu_coef[j, t]
                         K[k + q, a] = mu_coef[j, t]
         sol, ok = _lu_solve(K, rhs)
-        smax = 0.0
+        finite, smax = True, 0.0
         for a in range(kk):
-            if not abs(sol[a]) <= smax:  # (NaN-safe)
-                smax = abs(sol[a])
-        if not ok or not smax <= lam_cap or smax == INF:  # (NaN fails the first test)
+            v = abs(sol[a])
+            if not v < INF:  # (inf or NaN)
+                finite = False
+            elif v > smax:
+                smax = v
+        if not ok or not finite or smax > lam_cap:
             return DEPENDENT, z, y, INF, it + 1, False
         # z: W = lam X - H^-1 g_W, held offsets from the solve, free ones midway
         z[:] = 0.0
@@ -230,6 +233,8 @@ def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess
         for r in range(m):
             dl[r] = l[r] - az[r]
             w = max(dl[r], az[r] - u[r])
+            if w != w:  # a NaN row value: nothing here can be trusted
+                return NOT_STATIONARY, z, y, INF, it + 1, False
             violation = max(violation, w)
             if w > 1e-9 and cand[r] and not act[r]:
                 viol[r] = True
@@ -256,7 +261,7 @@ def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess
             for i in range(n):
                 scale = max(scale, abs(grad[i]), abs(aty[i]))
                 rmax = max(rmax, abs(grad[i] + aty[i]))
-            if rmax > 1e-7 * scale:
+            if not rmax <= 1e-7 * scale:
                 return NOT_STATIONARY, z, y, violation, it + 1, False
             return SOLVED, z, y, max(violation, 0.0), it + 1, first
         first = False
