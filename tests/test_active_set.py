@@ -80,6 +80,7 @@ def test_random_qps_match_osqp(dense):
         assert res.status in (SOLVED, MAX_PASSES, DEPENDENT)
         if res.status == SOLVED:
             from_empty += 1
+            assert res.first == (res.passes == 1)
             np.testing.assert_allclose(res.z, z_ref, atol=1e-6)
             check_kkt(A, H, g, l, u, res.z, res.y)
             az = A @ res.z
@@ -165,3 +166,55 @@ def test_a_nan_row_is_never_solved():
     qp = ActiveSetQp(r, c, A.shape, 0, np.ones(2), np.ones(2))
     res = qp.solve(v, g, l, u, np.array([1.0, 0.0]))
     assert res.status != SOLVED and res.violation == INF
+    # a NaN bound (max() in the kernel would drop it) and a NaN cost
+    A = np.eye(2)
+    r, c, v = coo(A)
+    qp = ActiveSetQp(r, c, A.shape, 0, np.ones(2), np.ones(2))
+    res = qp.solve(v, np.array([-5.0, 0.0]), np.full(2, -INF), np.array([0.5, np.nan]),
+                   np.array([1.0, 0.0]))
+    assert res.status != SOLVED
+    res = qp.solve(v, np.array([-5.0, np.nan]), np.full(2, -INF), np.full(2, 0.5),
+                   np.array([1.0, 1.0]))
+    assert res.status != SOLVED
+
+
+def test_guess_rows_with_infinite_bounds_are_not_held():
+    """A row the multipliers mark whose bound is now infinite (an emptied slot) is left out:
+    the answer is the unconstrained minimiser, in one pass."""
+    H, g = np.eye(2), np.array([-1.0, 2.0])
+    A = np.eye(2)
+    l, u = np.array([-INF, -INF]), np.array([INF, 5.0])
+    r, c, v = coo(A)
+    qp = ActiveSetQp(r, c, A.shape, 0, np.ones(2), np.ones(2))
+    res = qp.solve(v, g, l, u, np.array([1.0, 0.0]))  # row 0 "u-active", but u_0 = inf
+    assert res.status == SOLVED and res.passes == 1 and res.first
+    np.testing.assert_allclose(res.z, [1.0, -2.0], atol=1e-15)
+    check_kkt(A, H, g, l, u, res.z, res.y)
+
+
+def test_a_multiplier_cap_makes_the_set_dependent():
+    """cap_scale bounds |lam| by cap_scale max(1, |g|): a solve above it is 'dependent'
+    (the controllers' rule for a nearly singular set), below it the same solve is kept."""
+    g = np.array([-100.0])
+    A = np.array([[1.0]])
+    l, u = np.array([-INF]), np.array([0.0])
+    r, c, v = coo(A)
+    qp = ActiveSetQp(r, c, A.shape, 0, np.ones(1), np.ones(1))
+    assert qp.solve(v, g, l, u, np.ones(1), cap_scale=0.5).status == DEPENDENT  # lam 100
+    res = qp.solve(v, g, l, u, np.ones(1), cap_scale=2.0)
+    assert res.status == SOLVED and res.y[0] == pytest.approx(100.0)
+
+
+def test_a_held_twin_is_released_for_the_binding_one():
+    """The guess holds twin row 0 (coefficient 1); row 1 (coefficient 3, parallel) is then
+    violated and binds harder (l / c larger): row 0 is released, row 1 held, never both."""
+    H, g = np.eye(2), np.array([2.0, -1.0])
+    A = np.array([[1.0, 0.0], [3.0, 0.0], [0.0, 1.0]])
+    l, u = np.array([-0.5, -0.9, -INF]), np.array([INF, INF, 0.5])
+    r, c, v = coo(A)
+    qp = ActiveSetQp(r, c, A.shape, 0, np.ones(2), np.ones(2),
+                     twins=(np.array([0]), np.array([1]), 1.0, 3.0))
+    res = qp.solve(v, g, l, u, np.array([-1.0, 0.0, 0.0]))  # row 0 l-active
+    assert res.status == SOLVED and res.passes > 1 and not res.first
+    assert res.y[0] == 0.0 and res.y[1] < 0.0
+    np.testing.assert_allclose(res.z, tight(H, g, A, l, u), atol=1e-6)

@@ -239,16 +239,19 @@ def test_refine_returns_the_kkt_point(form, terminal):
     assert refined >= 5
 
 
-@pytest.mark.parametrize("h, terminal", [(6, "stage"), (3, "stage"), (6, "lqr")])
-def test_active_set_answers_are_the_qp_minimiser(h, terminal):
-    """Steps answered from the previous step's active set (no OSQP; sparse form) return the
-    minimiser of their own QP: (z, y) meets the KKT conditions (primal and dual feasibility,
-    complementarity, stationarity P z + q + A'y = 0), its objective is not above that of a
-    1e-10 OSQP solve, and its inputs match that solve where the problem is well conditioned."""
+@pytest.mark.parametrize("form, h, terminal", [("sparse", 6, "stage"), ("sparse", 3, "stage"),
+                                               ("sparse", 6, "lqr"), ("condensed", 1, "stage"),
+                                               ("condensed", 3, "lqr")])
+def test_active_set_answers_are_the_qp_minimiser(form, h, terminal):
+    """Steps answered from the previous step's active set (no OSQP; the sparse form's numpy
+    passes, the condensed form's compiled kernel) return the minimiser of their own QP: (z, y)
+    meets the KKT conditions (primal and dual feasibility, complementarity, stationarity
+    P z + q + A'y = 0), its objective is not above that of a 1e-10 OSQP solve, and its inputs
+    match that solve where the problem is well conditioned."""
     m, obstacles, ref, p, v = obstacle_scene()
     p = np.array([[0.3, -0.1], [0.25, 0.65]])  # heading for the sphere and each other
     v = np.array([[1.5, 0.1], [1.4, -0.3]])
-    ctrl = MpcController({"horizon": h, "formulation": "sparse", "terminal_cost": terminal})
+    ctrl = MpcController({"horizon": h, "formulation": form, "terminal_cost": terminal})
     ctrl.reset(static_setup(m, ref, obstacles))
     answers = []
     solve = ctrl._active_set_solve

@@ -43,7 +43,8 @@ _DEFAULT_ROWS: dict[str, tuple[str, tuple[str, ...]]] = {
 PRESETS = ("thesis", "default")
 
 # Per-row deviations of the thesis preset from the spec, each with the evidence for it
-# (docs/thesis.md, "Reproducing the published numbers"), keyed by (trajectory, obstacles, row):
+# (docs/thesis.md, "Reproducing the published numbers"), keyed by (trajectory, obstacles, row)
+# like the specs' tags (THESIS and THESIS_TEXT_DRAWS: (obstacles, trajectory, row)):
 # * wave / none / LQR: the stored result (169.70 / 40.30) is reproduced by a wave of amplitude
 #   0.4 (169.82 / 40.73), not the spec's 0.6 (220.5 / 49.7, which the CLF and MPC wave rows
 #   match exactly): that run used another version of wave_5_200_8 (amplitude scan);
@@ -160,9 +161,9 @@ def add_thesis_columns(rows: list[dict[str, Any]]) -> None:
             text = THESIS_TEXT_DRAWS.get((r.get("obstacles"), r.get("trajectory"), r.get("row")))
             if text is not None:
                 sec, d2, e2 = text
-                r["note"] = (f"the thesis text ({sec}) prints another draw of this row, {d2} / "
-                             f"{e2}: ours / it {r['distance'] / d2:.3f} / "
-                             f"{r['energy'] / e2:.3f}")
+                note = (f"the thesis text ({sec}) prints another draw of this row, {d2} / "
+                        f"{e2}: ours / it {r['distance'] / d2:.3f} / {r['energy'] / e2:.3f}")
+                r["note"] = "; ".join(x for x in (r.get("note"), note) if x)
             tol = 0.10 if r["row"] in RANDOM_ROWS else 0.05
             r["tolerance"] = tol
             r["within_tolerance"] = bool(abs(r["distance_ratio"] - 1) <= tol

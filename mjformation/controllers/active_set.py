@@ -21,10 +21,11 @@ one, since holding both makes the KKT matrix singular. The answer is accepted on
 stationarity residual H W + g_W - C_W' lam (and g_mu - C_mu' lam) below 1e-7 of its largest
 term; the caller's trust rule then reads the returned violation.
 
-Why compiled: the guess is the previous step's active set, right on ~95 % of the steps of a
-closed loop, so one pass decides; in numpy that pass is ~40 small-array calls (~50 us for
-5 agents), here one call (~3 us). The algorithm is the one the numpy passes of
-:meth:`MpcProblem.refine` (sparse MPC, states eliminated per channel) run.
+Why compiled: the guess is the previous step's active set, which answers 199 of 200 steps of
+the wave_many closed loop (CLF-CBF, MPC h = 1), mostly in one pass; in numpy that pass is
+~40 small-array calls (~50 us for 5 agents), here one call (~4 us; ~5 us with the Python
+wrapper). The algorithm is the one the numpy passes of :meth:`MpcProblem.refine` (sparse
+MPC, states eliminated per channel) run. A's COO entries may repeat (they sum).
 """
 
 from __future__ import annotations
@@ -153,7 +154,7 @@ def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess
             for e in range(indptr[r], indptr[r + 1]):
                 c = indices[e] - w0
                 if 0 <= c < nw:
-                    CW[a, c] = data[e]
+                    CW[a, c] += data[e]  # (duplicate COO entries sum, as in A z)
         X = np.empty((k, nw))
         for a in range(k):
             _apply_hinv(hinv_diag, hinv, CW[a], col)
@@ -232,9 +233,10 @@ def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess
         dl = np.empty(m)
         for r in range(m):
             dl[r] = l[r] - az[r]
-            w = max(dl[r], az[r] - u[r])
-            if w != w:  # a NaN row value: nothing here can be trusted
+            du = az[r] - u[r]
+            if dl[r] != dl[r] or du != du:  # a NaN row value or bound (max() drops a NaN)
                 return NOT_STATIONARY, z, y, INF, it + 1, False
+            w = max(dl[r], du)
             violation = max(violation, w)
             if w > 1e-9 and cand[r] and not act[r]:
                 viol[r] = True
@@ -259,8 +261,11 @@ def active_set_kernel(indptr, indices, data, m, n, w0, nw, hinv_diag, hinv, hess
                     aty[indices[e]] += data[e] * y[r]
             scale, rmax = 1.0, 0.0
             for i in range(n):
+                d = abs(grad[i] + aty[i])
+                if not d < INF:  # NaN or inf (max() drops a NaN; inf <= 1e-7 inf)
+                    return NOT_STATIONARY, z, y, violation, it + 1, False
                 scale = max(scale, abs(grad[i]), abs(aty[i]))
-                rmax = max(rmax, abs(grad[i] + aty[i]))
+                rmax = max(rmax, d)
             if not rmax <= 1e-7 * scale:
                 return NOT_STATIONARY, z, y, violation, it + 1, False
             return SOLVED, z, y, max(violation, 0.0), it + 1, first

@@ -79,8 +79,8 @@ answer) runs only when the guess does not settle, and after a miss the guess wai
 .. 16 steps. A pass never holds both rows R1 and R2 of one slot or pair: they are parallel
 (the same normal on the same inputs), so holding both made the KKT matrix singular and the
 guess fail; of two such rows the one binding along the normal is kept (the other is then met,
-which the next pass checks like any row). For small QPs (m x n <= 4096, e.g. 5 agents) the
-active rows are read off a dense copy of A. Measured (wave_many): the guess answers 199 of
+which the next pass checks like any row). The passes are one compiled call
+(:mod:`~mjformation.controllers.active_set`, numba). Measured (wave_many): the guess answers 199 of
 the 200 steps (was 151: 18 misses, all two parallel rows added together, and 31 steps waiting
 after them; 130 in one pass, 66 in two), step 0.112 -> 0.095 ms (earlier 0.145 -> 0.12 with the
 guess itself); the answers equal OSQP's polished ones (tested to 1e-7), the closed loop to

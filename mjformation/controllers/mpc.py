@@ -98,7 +98,9 @@ every row is <= 1e-6 (the rule for a polished OSQP answer), else OSQP solves the
 before (warm-started with those multipliers). Why: the active set moves little from step to
 step, and on wave_many the guess answers 184 of 200 steps at h = 10 (2.6 passes on
 average, ~0.27 ms, against ~0.8 ms for OSQP's update, refactorisation and solve plus the
-refinement) and 199 of 200 at h = 1 (~0.05 ms). The answers are exact minimisers, so the
+refinement) and 199 of 200 at h = 1 (~0.05 ms in numpy; the condensed form's passes are now
+one compiled call, :mod:`~mjformation.controllers.active_set`, ~5 us). The answers are exact
+minimisers, so the
 closed loop equals the OSQP one to 2e-6 (h = 10) / 2e-14 (h = 1) in position.
 SolveInfo.solver_status ``solved (active set)``, iterations 0. SolveInfo.violation: the worst
 violation of the QP's rows by the returned solution, recomputed from the matrices (the trust
@@ -836,22 +838,23 @@ class MpcProblem:
             [[C_W H^-1 C_W', C_mu], [C_mu', 0]] [lam; mu] = [b + C_W H^-1 g; g_mu]
 
         (mu only where an active row holds it; a free mu goes midway into its interval: it
-        has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start: OSQP's own
-        guess (l-active where A z - l < -y, u-active where u - A z < y), or ``guess`` (m,)
+        has no cost; lam >= 0 on l-active rows, <= 0 on u-active ones, y = -lam). Start: OSQP's
+        own guess (l-active where A z - l < -y, u-active where u - A z < y), or ``guess`` (m,)
         multipliers (x, y unused; the controller's active-set-first solve: the previous exact
-        answer's, shifted): l-active where < -1e-9 max(1, |guess|_inf), u-active where > that, and
-        only rows with a finite bound there. Small QPs (m nz <= 8192) read the active rows off a
-        dense copy of A instead of one gather per pass. Each pass drops the row whose multiplier has
-        the most wrong sign and adds the violated ones; it ends when neither exists (primal and dual
-        feasible, complementary), or gives up after ``max_passes`` or on a (nearly) dependent active
-        set (e.g. an agent wedged between two obstacles: more active rows than inputs). The answer
-        is checked once more in the full space: the stationarity P z + q + A'y = 0 (dynamics
-        multipliers recovered from the state columns) to 1e-7 relative; the caller's trust rule then
-        reads the rows' violation. Why: when OSQP's polishing fails, ADMM needs hundreds of
-        iterations to tell a nearly active row (slack ~1e-3: a low-authority step-1 row, or the
-        point row of step h beside the active look-ahead row, the two ends of the braking segment)
-        from an active one, or to settle multipliers that alternate along a chain of active point
-        rows; a few exact passes do it (median 2, ~0.25 ms for h = 10 on wave_many).
+        answer's, shifted): l-active where < -1e-9 max(1, |guess|_inf), u-active where > that,
+        and only rows with a finite bound there. In the sparse form, small QPs (m nz <= 8192)
+        read the active rows off a dense copy of A instead of one gather per pass. Each pass
+        drops the row whose multiplier has the most wrong sign and adds the violated ones; it
+        ends when neither exists (primal and dual feasible, complementary), or gives up after
+        ``max_passes`` or on a (nearly) dependent active set (e.g. an agent wedged between two
+        obstacles: more active rows than inputs). The answer is checked once more in the full
+        space: the stationarity P z + q + A'y = 0 (dynamics multipliers recovered from the state
+        columns) to 1e-7 relative; the caller's trust rule then reads the rows' violation. Why:
+        when OSQP's polishing fails, ADMM needs hundreds of iterations to tell a nearly active
+        row (slack ~1e-3: a low-authority step-1 row, or the point row of step h beside the
+        active look-ahead row, the two ends of the braking segment) from an active one, or to
+        settle multipliers that alternate along a chain of active point rows; a few exact passes
+        do it (median 2, ~0.25 ms for h = 10 on wave_many).
         """
         if self._Hch_inv is None:
             self._reduction()
