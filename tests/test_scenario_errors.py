@@ -141,3 +141,21 @@ def test_bad_list_index_and_gl_variable(capsys, monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "nonsense")
     assert main(["check", str(SCENES / "wave_one.yaml")]) == 2
     assert "MUJOCO_GL = 'nonsense'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name, params, field", [
+    ("mpc", {"max_iter": True}, "max_iter"),            # a bool is not an iteration count
+    ("mpc", {"relinearize": -1}, "relinearize"),
+    ("clf_cbf", {"all_pairs_max_agents": -2}, "all_pairs_max_agents"),
+    ("mpc_nlp", {"max_iter": 0}, "max_iter"),
+    ("lqr", {"q": float("nan")}, "q"),
+    ("hinf", {"rho": float("inf")}, "rho"),
+    ("mpc_thesis", {"velocity_noise": -0.1}, "velocity_noise"),
+])
+def test_controller_parameter_checks_name_the_field_and_value(name, params, field):
+    from mjformation.controllers import make_controller
+    from mjformation.controllers.base import ParamError
+
+    with pytest.raises(ParamError) as info:
+        make_controller(name, params)
+    assert info.value.field == field and "got" in str(info.value)

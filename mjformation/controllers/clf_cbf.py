@@ -111,6 +111,8 @@ from mjformation.controllers.base import (
     ParamError,
     RefSample,
     SolveInfo,
+    check_integer,
+    check_positive,
 )
 from mjformation.controllers.lqr import dlqr
 from mjformation.controllers.qp_barriers import (
@@ -181,13 +183,6 @@ class ClfCbfParams:
     backup_solver: bool = True
     static_scaling: bool = False
     active_set: bool = True
-
-
-def check_positive(params: Any, *names: str, allow_zero: bool = False) -> None:
-    for name in names:
-        value = getattr(params, name)
-        if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-            raise ParamError(name, f"must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -576,12 +571,8 @@ class ClfCbfController(Controller):
                        allow_zero=True)
         if not 0.0 < p.clf_decay <= 1.0:
             raise ParamError("clf_decay", f"must be in (0, 1], got {p.clf_decay!r}")
-        if p.max_obstacles_per_agent < 0:
-            raise ParamError("max_obstacles_per_agent", "must be >= 0")
-        if p.max_iter < 1:
-            raise ParamError("max_iter", "must be >= 1")
-        if p.all_pairs_max_agents < 0:
-            raise ParamError("all_pairs_max_agents", "must be >= 0")
+        check_integer(p, 0, "max_obstacles_per_agent", "all_pairs_max_agents")
+        check_integer(p, 1, "max_iter")
 
     # ------------------------------------------------------------------ run
     def reset(self, setup: ControlSetup) -> None:

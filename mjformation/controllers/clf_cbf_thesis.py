@@ -43,6 +43,7 @@ from mjformation.controllers.base import (
     Observation,
     ParamError,
     SolveInfo,
+    check_positive,
 )
 from mjformation.controllers.clf_cbf import QpMatrices, braking_input
 from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings
@@ -154,10 +155,8 @@ class ClfCbfThesisController(Controller):
 
     def validate_params(self) -> None:
         p = self.params
-        if not np.isfinite(p.margin) or p.margin < 0:
-            raise ParamError("margin", f"must be >= 0, got {p.margin!r}")
-        if not p.relax_weight > 0:
-            raise ParamError("relax_weight", f"must be > 0, got {p.relax_weight!r}")
+        check_positive(p, "margin", allow_zero=True)
+        check_positive(p, "relax_weight")
         if not p.eps > 0:
             raise ParamError("eps", f"must be > 0, got {p.eps!r}")
         if p.time_base not in ("thesis", "consistent"):

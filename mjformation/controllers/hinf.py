@@ -52,6 +52,7 @@ from mjformation.controllers.base import (
     Observation,
     ParamError,
     SolveInfo,
+    check_positive,
 )
 from mjformation.controllers.potentials import (
     CUTOFFS,
@@ -162,13 +163,9 @@ class HinfController(Controller):
     # ------------------------------------------------------------------ construction
     def validate_params(self) -> None:
         p = self.params
-        for f in ("S_a", "L_a", "L_r", "s", "delta"):
-            if not getattr(p, f) > 0:
-                raise ParamError(f, "must be positive")
-        for f in ("S_r", "S_t", "xi", "rho", "C", "tracking_gain", "index_initial_weight",
-                  "index_disturbance_weight"):
-            if not getattr(p, f) >= 0:
-                raise ParamError(f, "must be non-negative")
+        check_positive(p, "S_a", "L_a", "L_r", "s", "delta")
+        check_positive(p, "S_r", "S_t", "xi", "rho", "C", "tracking_gain",
+                       "index_initial_weight", "index_disturbance_weight", allow_zero=True)
         why = constraint5(p.phi_params)
         if why:
             raise ParamError("S_a", f"phi(e) can be non-positive: {why}. phi > 0 for all e "

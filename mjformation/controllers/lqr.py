@@ -31,8 +31,8 @@ from mjformation.controllers.base import (
     Controller,
     ControlSetup,
     Observation,
-    ParamError,
     SolveInfo,
+    check_positive,
 )
 
 _ANALYTIC = SolveInfo(status=ANALYTIC)  # shared, read-only: nothing to solve
@@ -67,10 +67,7 @@ class LqrController(Controller):
     Params = LqrParams
 
     def validate_params(self) -> None:
-        if self.params.q <= 0:
-            raise ParamError("q", "must be positive")
-        if self.params.r <= 0:
-            raise ParamError("r", "must be positive")
+        check_positive(self.params, "q", "r")
 
     def linear_model(self, model: AgentModel) -> AgentModel:
         if self.params.thesis:

@@ -134,8 +134,10 @@ from mjformation.controllers.base import (
     ParamError,
     RefSample,
     SolveInfo,
+    check_integer,
+    check_positive,
 )
-from mjformation.controllers.clf_cbf import QpMatrices, check_positive
+from mjformation.controllers.clf_cbf import QpMatrices
 from mjformation.controllers.lqr import dlqr
 from mjformation.controllers.qp_barriers import (
     Braking,
@@ -167,21 +169,46 @@ CONDENSED_MAX_HORIZON = 3  # formulation auto: condensed up to this horizon (mea
 
 
 @dataclass(frozen=True)
-class MpcParams:
-    """Parameters of ``mpc`` (scenario section ``mpc:``).
+class MpcCostParams:
+    """The MPC problem ``mpc`` and ``mpc_nlp`` share (one definition, so their defaults
+    cannot drift apart): horizon: h >= 1 steps; position_weight, velocity_weight,
+    input_weight: w_p, w_v, w_u; feedforward: penalise u - a_ref instead of u;
+    terminal_cost: ``stage`` or ``lqr``; agent_barriers: add pair rows; agent_margin
+    [units]: m_a; backoff [units]: added to every inflation."""
 
-    horizon: h >= 1 steps; position_weight, velocity_weight, input_weight: w_p, w_v, w_u;
-    feedforward: penalise u - a_ref instead of u; terminal_cost: ``stage`` or ``lqr``;
+    horizon: int = 10
+    position_weight: float = 10.0
+    velocity_weight: float = 1.0
+    input_weight: float = 1.0
+    feedforward: bool = True
+    terminal_cost: str = "stage"
+    agent_barriers: bool = True
+    agent_margin: float = 0.1
+    backoff: float = 1e-3
+
+    def validate(self) -> None:
+        check_integer(self, 1, "horizon")
+        if self.terminal_cost not in TERMINAL_COSTS:
+            raise ParamError("terminal_cost", f"must be one of {TERMINAL_COSTS}, got "
+                                              f"{self.terminal_cost!r}")
+        check_positive(self, "position_weight", "input_weight")
+        check_positive(self, "velocity_weight", "agent_margin", "backoff", allow_zero=True)
+
+
+@dataclass(frozen=True)
+class MpcParams(MpcCostParams):
+    """Parameters of ``mpc`` (scenario section ``mpc:``): those of :class:`MpcCostParams`
+    and
+
     terminal_braking: the braking terminal rows (recursive feasibility, module docstring);
     obstacles: add obstacle rows; max_obstacles_per_agent: slots per agent and step;
     obstacle_range [units]: obstacles whose barrier value at the linearisation point is within
-    this get rows; agent_barriers: add pair rows; agent_margin [units]: m_a; pair_range
-    [units]: pairs whose linearised distance minus 2 r + m_a is within this get rows;
-    slack_weight: rho, the L1 weight of the per-(agent, step) slack; slack_tolerance [units]:
-    slacks above it make the step ``relaxed``; relinearize: extra linearise-and-solve passes
-    per step; backoff [units]: added to every inflation; all_pairs_max_agents: see clf_cbf;
-    eps: OSQP eps_abs = eps_rel; max_iter: OSQP iteration cap per phase when the interior-point
-    backup is available (``backup_solver`` and Clarabel installed), max_iter_alone: the cap
+    this get rows; pair_range [units]: pairs whose linearised distance minus 2 r + m_a is
+    within this get rows; slack_weight: rho, the L1 weight of the per-(agent, step) slack;
+    slack_tolerance [units]: slacks above it make the step ``relaxed``; relinearize: extra
+    linearise-and-solve passes per step; all_pairs_max_agents: see clf_cbf; eps: OSQP
+    eps_abs = eps_rel; max_iter: OSQP iteration cap per phase when the interior-point backup
+    is available (``backup_solver`` and Clarabel installed), max_iter_alone: the cap
     without it (a stall then goes to the fallback ladder, so OSQP gets longer); rho,
     adaptive_rho: OSQP's initial ADMM step and its adaptation; coarse_eps: tolerance of a
     first, polished ADMM pass, followed by the exact refinement when OSQP's polishing fails
@@ -200,23 +227,14 @@ class MpcParams:
     only when that does not settle.
     """
 
-    horizon: int = 10
-    position_weight: float = 10.0
-    velocity_weight: float = 1.0
-    input_weight: float = 1.0
-    feedforward: bool = True
-    terminal_cost: str = "stage"
     terminal_braking: bool = True
     obstacles: bool = True
     max_obstacles_per_agent: int = 8
     obstacle_range: float = 5.0
-    agent_barriers: bool = True
-    agent_margin: float = 0.1
     pair_range: float = 5.0
     slack_weight: float = 1000.0
     slack_tolerance: float = 1e-4
     relinearize: int = 0
-    backoff: float = 1e-3
     all_pairs_max_agents: int = 20
     eps: float = 1e-5
     max_iter: int = 150
@@ -1396,28 +1414,15 @@ class MpcController(Controller):
 
     def validate_params(self) -> None:
         p = self.params
-        if isinstance(p.horizon, bool) or not isinstance(p.horizon, int) or p.horizon < 1:
-            raise ParamError("horizon", f"must be an integer >= 1, got {p.horizon!r}")
-        if p.terminal_cost not in TERMINAL_COSTS:
-            raise ParamError("terminal_cost", f"must be one of {TERMINAL_COSTS}")
+        p.validate()
         if p.formulation not in FORMULATIONS:
-            raise ParamError("formulation", f"must be one of {FORMULATIONS}")
-        check_positive(p, "position_weight", "input_weight", "obstacle_range", "pair_range",
-                       "slack_weight", "eps", "rho")
-        check_positive(p, "velocity_weight", "agent_margin", "backoff", "slack_tolerance",
-                       "coarse_eps", allow_zero=True)
-        if p.max_obstacles_per_agent < 0:
-            raise ParamError("max_obstacles_per_agent", "must be >= 0")
-        if p.relinearize < 0:
-            raise ParamError("relinearize", "must be >= 0")
-        if p.max_iter < 1:
-            raise ParamError("max_iter", "must be >= 1")
-        if p.max_iter_alone < 1:
-            raise ParamError("max_iter_alone", "must be >= 1")
-        if p.scaling < 0:
-            raise ParamError("scaling", "must be >= 0")
-        if p.check_termination < 1:
-            raise ParamError("check_termination", "must be >= 1")
+            raise ParamError("formulation", f"must be one of {FORMULATIONS}, got "
+                                            f"{p.formulation!r}")
+        check_positive(p, "obstacle_range", "pair_range", "slack_weight", "eps", "rho")
+        check_positive(p, "slack_tolerance", "coarse_eps", allow_zero=True)
+        check_integer(p, 0, "max_obstacles_per_agent", "relinearize", "scaling",
+                      "all_pairs_max_agents")
+        check_integer(p, 1, "max_iter", "max_iter_alone", "check_termination")
 
     # ------------------------------------------------------------------ set-up
     def problem_class(self) -> type[MpcProblem]:

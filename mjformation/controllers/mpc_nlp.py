@@ -45,33 +45,24 @@ from mjformation.controllers.base import (
     Controller,
     ControlSetup,
     Observation,
-    ParamError,
     SolveInfo,
+    check_integer,
+    check_positive,
 )
-from mjformation.controllers.clf_cbf import braking_input, check_positive
+from mjformation.controllers.clf_cbf import braking_input
 from mjformation.controllers.lqr import dlqr
-from mjformation.controllers.mpc import TERMINAL_COSTS, ReferencePreview
+from mjformation.controllers.mpc import MpcCostParams, ReferencePreview
 from mjformation.errors import SolverError
 
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 @dataclass(frozen=True)
-class MpcNlpParams:
-    """Parameters of ``mpc_nlp``: horizon, position_weight, velocity_weight, input_weight,
-    feedforward, terminal_cost, agent_barriers, agent_margin [units], backoff [units] as in
-    ``mpc``; tol: IPOPT tolerance; max_iter: IPOPT iterations per step; accept_violation
-    [units^2]: largest constraint violation of a trusted solution."""
+class MpcNlpParams(MpcCostParams):
+    """Parameters of ``mpc_nlp``: the MPC problem of ``mpc`` (:class:`MpcCostParams`); tol:
+    IPOPT tolerance; max_iter: IPOPT iterations per step; accept_violation [units^2]: largest
+    constraint violation of a trusted solution."""
 
-    horizon: int = 10
-    position_weight: float = 10.0
-    velocity_weight: float = 1.0
-    input_weight: float = 1.0
-    feedforward: bool = True
-    terminal_cost: str = "stage"
-    agent_barriers: bool = True
-    agent_margin: float = 0.1
-    backoff: float = 1e-3
     tol: float = 1e-7
     max_iter: int = 300
     accept_violation: float = 1e-5
@@ -123,14 +114,9 @@ class MpcNlpController(Controller):
 
     def validate_params(self) -> None:
         p = self.params
-        if isinstance(p.horizon, bool) or not isinstance(p.horizon, int) or p.horizon < 1:
-            raise ParamError("horizon", f"must be an integer >= 1, got {p.horizon!r}")
-        if p.terminal_cost not in TERMINAL_COSTS:
-            raise ParamError("terminal_cost", f"must be one of {TERMINAL_COSTS}")
-        check_positive(p, "position_weight", "input_weight", "tol", "accept_violation")
-        check_positive(p, "velocity_weight", "agent_margin", "backoff", allow_zero=True)
-        if p.max_iter < 1:
-            raise ParamError("max_iter", "must be >= 1")
+        p.validate()
+        check_integer(p, 1, "max_iter")
+        check_positive(p, "tol", "accept_violation")
 
     # ------------------------------------------------------------------ build
     def reset(self, setup: ControlSetup) -> None:

@@ -86,6 +86,8 @@ from mjformation.controllers.base import (
     Observation,
     ParamError,
     SolveInfo,
+    check_integer,
+    check_positive,
 )
 from mjformation.controllers.clf_cbf import braking_input
 from mjformation.controllers.clf_cbf_thesis import thesis_circles
@@ -464,16 +466,11 @@ class MpcThesisController(Controller):
 
     def validate_params(self) -> None:
         p = self.params
-        if isinstance(p.horizon, bool) or not isinstance(p.horizon, int) or p.horizon < 1:
-            raise ParamError("horizon", f"must be an integer >= 1, got {p.horizon!r}")
+        check_integer(p, 1, "horizon")
         if p.time_base not in ("thesis", "consistent"):
-            raise ParamError("time_base", "must be thesis or consistent")
-        for name in ("margin", "velocity_noise"):
-            if not np.isfinite(getattr(p, name)) or getattr(p, name) < 0:
-                raise ParamError(name, "must be >= 0")
-        for name in ("state_weight", "input_weight", "eps"):
-            if not getattr(p, name) > 0:
-                raise ParamError(name, "must be > 0")
+            raise ParamError("time_base", f"must be thesis or consistent, got {p.time_base!r}")
+        check_positive(p, "margin", "velocity_noise", allow_zero=True)
+        check_positive(p, "state_weight", "input_weight", "eps")
         if p.preplan_offset not in (0, 1):
             raise ParamError("preplan_offset", "must be 0 or 1")
         self.constrained: bool | None = None  # decided by the pre-run
