@@ -34,12 +34,12 @@ from pathlib import Path
 import numpy as np
 
 from mjformation.controllers import make_controller
-from mjformation.controllers.base import ControlSetup, Observation
-from mjformation.dynamics import agent_model
+from mjformation.core.dynamics import agent_model
+from mjformation.core.types import ControlSetup, Observation
 from mjformation.formation.reference import make_reference
-from mjformation.geometry import obstacles_from_configs
 from mjformation.scenario.initial import initial_state
 from mjformation.scenario.load import load_scenario, load_scenario_dict
+from mjformation.scenario.obstacles import obstacles_from_configs
 
 ROOT = Path(__file__).resolve().parents[1]
 EPS = 1e-5

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mjformation.controllers.base import AgentModel, ControlSetup, Observation, RefSample
 from mjformation.controllers.hinf import HinfController
+from mjformation.core.types import AgentModel, ControlSetup, Observation, RefSample
 from mjformation.formation.shapes import _grid
 from mjformation.geometry import Box, Sphere
 

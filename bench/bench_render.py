@@ -22,9 +22,7 @@ from mjformation.render import check_gl  # first: defaults MUJOCO_GL before mujo
 import mujoco
 import numpy as np
 
-from mjformation.geometry import from_config
-from mjformation.render.video import VideoRecorder
-from mjformation.scenario.schema import (
+from mjformation.core.config import (
     AgentsConfig,
     FormationConfig,
     ObstacleConfig,
@@ -33,6 +31,8 @@ from mjformation.scenario.schema import (
     Scenario,
     SimConfig,
 )
+from mjformation.render.video import VideoRecorder
+from mjformation.scenario.obstacles import from_config
 from mjformation.scene import build_scene
 
 N_AGENTS = 5

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from mjformation.controllers.base import FALLBACK, RELAXED
-from mjformation.sim.log import Trajectory
+from mjformation.core.trajectory import Trajectory
+from mjformation.core.types import FALLBACK, RELAXED
 
 
 def formation_error_series(traj: Trajectory) -> np.ndarray:

@@ -1,17 +1,12 @@
-"""The compiled active-set solve (mjformation.controllers.active_set): its answers are the QP's
+"""The compiled active-set solve (mjformation.qp.active_set): its answers are the QP's
 minimiser (KKT conditions, a 1e-10 OSQP solve), and its failures are reported, not returned."""
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from mjformation.controllers.active_set import (
-    DEPENDENT,
-    MAX_PASSES,
-    SOLVED,
-    ActiveSetQp,
-)
-from mjformation.controllers.qp_osqp import OsqpQp, osqp_settings
+from mjformation.qp.active_set import DEPENDENT, MAX_PASSES, SOLVED, ActiveSetQp
+from mjformation.qp.osqp import OsqpQp, osqp_settings
 
 INF = np.inf
 

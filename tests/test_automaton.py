@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjformation.controllers.base import RefSample
-from mjformation.errors import ScenarioError
+from mjformation.core.config import FormationConfig
+from mjformation.core.errors import ScenarioError
+from mjformation.core.types import RefSample
 from mjformation.formation.automaton import (
     Supervisor,
     across,
@@ -23,7 +24,6 @@ from mjformation.formation.automaton import (
 )
 from mjformation.formation.shapes import offsets
 from mjformation.geometry import Sphere, trench_walls
-from mjformation.scenario.schema import FormationConfig
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 SQUARE = offsets(FormationConfig(shape="square", spacing=1.0), 4, 2)
@@ -142,7 +142,7 @@ def test_loader_validates_the_automaton_section():
                       ["automaton.edges.1.from=square", "automaton.edges.1.label=transform 1"])
     assert exc.value.key == "automaton.edges.1.label"
     sc = load_scenario(SCENES / "hinf_fig1.yaml")
-    from mjformation.geometry import obstacles_from_configs
+    from mjformation.scenario.obstacles import obstacles_from_configs
 
     sup = build_supervisor(sc, obstacles_from_configs(sc.obstacles, 2), 0.004)
     assert sup.mode == "scattered"
@@ -361,9 +361,9 @@ def test_fig1_fires_all_six_events_in_order():
     """The showcase scene on the kinematic loop: form, transform 1, split, unite,
     transform 2, dismiss."""
     from mjformation.formation.reference import make_reference
-    from mjformation.geometry import obstacles_from_configs
     from mjformation.scenario.initial import initial_state
     from mjformation.scenario.load import load_scenario
+    from mjformation.scenario.obstacles import obstacles_from_configs
 
     sc = load_scenario(SCENES / "hinf_fig1.yaml")
     obstacles = obstacles_from_configs(sc.obstacles, 2)

@@ -14,7 +14,7 @@ from mjformation.campaign.grid import grid_specs, load_campaign, parse_grid_args
 from mjformation.campaign.runner import run_campaign
 from mjformation.campaign.spec import RunSpec, derive_seed
 from mjformation.campaign.worker import TIMING_KEYS
-from mjformation.errors import ScenarioError
+from mjformation.core.errors import ScenarioError
 
 from .conftest import ROOT, SCENES
 

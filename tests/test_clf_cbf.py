@@ -8,30 +8,19 @@ import pytest
 import scipy.sparse as sp
 
 from mjformation.controllers import make_controller
-from mjformation.controllers.base import (
-    AgentModel,
-    ControlSetup,
-    Observation,
-    ParamError,
-    RefSample,
-)
+from mjformation.controllers.barriers import ObstacleTable, PairPattern, nearest_slots
 from mjformation.controllers.clf_cbf import (
     ClfCbfController,
     ClfCbfLayout,
     ClfCbfParams,
     build_clf_cbf_qp,
 )
-from mjformation.controllers.clf_cbf_thesis import ClfCbfThesisController
-from mjformation.controllers.qp_barriers import ObstacleTable, PairPattern, nearest_slots
-from mjformation.controllers.qp_osqp import (
-    OsqpQp,
-    PatternRows,
-    csc_with_map,
-    osqp_settings,
-    row_violation,
-)
-from mjformation.dynamics import double_integrator_axis
+from mjformation.controllers.thesis.clf_cbf import ClfCbfThesisController
+from mjformation.core.dynamics import double_integrator_axis
+from mjformation.core.types import AgentModel, ControlSetup, Observation, RefSample
+from mjformation.core.validation import ParamError
 from mjformation.geometry import Box, Sphere
+from mjformation.qp.osqp import OsqpQp, PatternRows, csc_with_map, osqp_settings, row_violation
 from mjformation.scenario.load import load_scenario_dict
 from mjformation.sim.loop import run
 
@@ -132,7 +121,7 @@ def random_qp(seed=0, n=8, m=20):
 
 
 def test_osqp_static_scaling_and_two_phase_give_the_same_answer():
-    from mjformation.controllers.qp_osqp import osqp_settings
+    from mjformation.qp.osqp import osqp_settings
 
     P, q, A, l, u = random_qp()
     ref = OsqpQp(P, q, A, l, u, osqp_settings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000))
@@ -150,7 +139,7 @@ def test_osqp_static_scaling_and_two_phase_give_the_same_answer():
 
 
 def test_osqp_backup_answers_a_stalled_qp():
-    from mjformation.controllers.qp_osqp import BACKUP_AVAILABLE, osqp_settings
+    from mjformation.qp.osqp import BACKUP_AVAILABLE, osqp_settings
 
     if not BACKUP_AVAILABLE:
         pytest.skip("clarabel not installed")
@@ -474,7 +463,8 @@ def test_three_d_scene_stays_clear():
     res = run(sc, controller="clf_cbf", plant="linear")
     tr = res.trajectory
     assert set(tr.status.tolist()) == {"solved"}
-    from mjformation.geometry import obstacles_from_configs, signed_distances
+    from mjformation.geometry import signed_distances
+    from mjformation.scenario.obstacles import obstacles_from_configs
 
     obs = obstacles_from_configs(sc.obstacles, 3)
     sd = signed_distances(obs, tr.positions.reshape(-1, 3)) - np.array([0.1, 0.0]) - 0.25
@@ -529,8 +519,8 @@ def test_thesis_clf_wave_rows_of_the_table():
 
 def test_thesis_rows_are_the_written_formulas():
     sc = thesis_scene("wave", [(15, 15, 7), (30, 18, 8)], steps=5)
-    from mjformation.dynamics import agent_model
-    from mjformation.geometry import obstacles_from_configs
+    from mjformation.core.dynamics import agent_model
+    from mjformation.scenario.obstacles import obstacles_from_configs
 
     m = agent_model(sc.agents, 0.5)
     np.testing.assert_allclose(m.A_axis, [[1, 0.5], [0, 1]])

@@ -15,10 +15,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjformation.dynamics import agent_model
-from mjformation.geometry import obstacles_from_configs
+from mjformation.core.dynamics import agent_model
 from mjformation.scenario.initial import initial_state
 from mjformation.scenario.load import load_scenario_dict
+from mjformation.scenario.obstacles import obstacles_from_configs
 from mjformation.scene.builder import build_scene
 
 from .conftest import make_raw

@@ -11,7 +11,9 @@ import trimesh
 
 mujoco = pytest.importorskip("mujoco")
 
-from mjformation.errors import ScenarioError  # noqa: E402
+from mjformation.core.config import ObstacleConfig  # noqa: E402
+from mjformation.core.errors import ScenarioError  # noqa: E402
+from mjformation.core.paths import asset_path  # noqa: E402
 from mjformation.geometry import (  # noqa: E402
     Box,
     Capsule,
@@ -19,14 +21,11 @@ from mjformation.geometry import (  # noqa: E402
     Cylinder,
     PointObstacle,
     Sphere,
-    asset_path,
-    from_config,
     min_clearance,
     mjcf_geom_spec,
-    obstacles_from_configs,
     signed_distances,
 )
-from mjformation.scenario.schema import ObstacleConfig  # noqa: E402
+from mjformation.scenario.obstacles import from_config, obstacles_from_configs  # noqa: E402
 
 ROCK = "rock.stl"
 

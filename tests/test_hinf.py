@@ -9,16 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjformation.controllers.base import (
-    AgentModel,
-    ControlSetup,
-    Observation,
-    ParamError,
-    RefSample,
-)
 from mjformation.controllers.hinf import HinfController
+from mjformation.controllers.hinf_index import (
+    df1_check,
+    disagreement,
+    formation_error,
+    hinf_index,
+    hinf_metrics,
+    index_series,
+)
 from mjformation.controllers.potentials import PhiParams, phi
-from mjformation.errors import ScenarioError
+from mjformation.core.errors import ScenarioError
+from mjformation.core.types import AgentModel, ControlSetup, Observation, RefSample
+from mjformation.core.validation import ParamError
 from mjformation.formation.graphs import (
     GraphSpecError,
     RangeGraph,
@@ -27,14 +30,6 @@ from mjformation.formation.graphs import (
     paper_matrices,
 )
 from mjformation.geometry.point import PointObstacle
-from mjformation.hinf_index import (
-    df1_check,
-    disagreement,
-    formation_error,
-    hinf_index,
-    hinf_metrics,
-    index_series,
-)
 
 S = np.sqrt(2.0) / 2.0
 DIAMOND = np.array([[-S, 0.0], [0.0, S], [S, 0.0], [0.0, -S]])  # A12 = (s, s), A13 = (2s, 0), ...
@@ -261,8 +256,8 @@ def test_unit_field_of_the_index_is_the_applied_field_per_unit_charge():
     delta of a point obstacle the applied w is rho hat_w, so w_sq = rho^2 hat_w_sq per step;
     beyond delta w is 0 but hat_w is not. The batched / adaptive evaluation after the run
     equals the per-step field."""
-    from mjformation.geometry import obstacles_from_configs
-    from mjformation.scenario.schema import ObstacleConfig
+    from mjformation.core.config import ObstacleConfig
+    from mjformation.scenario.obstacles import obstacles_from_configs
 
     pt = PointObstacle("p", [2.0, 0.3])
     rho, steps, dt = 0.4, 600, 0.002
@@ -465,8 +460,8 @@ def test_example1_with_obstacles_reports_the_index():
 
 
 def _trench_run(plant: str):
-    from mjformation.geometry import obstacles_from_configs
     from mjformation.scenario.load import load_scenario
+    from mjformation.scenario.obstacles import obstacles_from_configs
     from mjformation.sim.loop import run
 
     sc = load_scenario(SCENES / "hinf_example3.yaml")

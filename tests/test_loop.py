@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mjformation.cli import main
-from mjformation.errors import PhysicsError
+from mjformation.core.errors import PhysicsError
 from mjformation.scenario.load import load_scenario, load_scenario_dict
 from mjformation.sim import plants
 from mjformation.sim.loop import run

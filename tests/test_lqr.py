@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from mjformation.controllers.base import ControlSetup, Observation, RefSample
-from mjformation.controllers.lqr import LqrController, dlqr
-from mjformation.dynamics import agent_model, double_integrator_axis
+from mjformation.controllers.lqr import LqrController
+from mjformation.core.dynamics import agent_model, double_integrator_axis
+from mjformation.core.types import ControlSetup, Observation, RefSample
+from mjformation.qp.riccati import dlqr
 from mjformation.scenario.load import load_scenario_dict
 
 from .conftest import make_raw

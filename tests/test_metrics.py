@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from mjformation.core.trajectory import Trajectory
 from mjformation.geometry import Sphere
 from mjformation.metrics import compute_metrics
-from mjformation.sim.log import Trajectory
 
 
 def two_step_trajectory():

@@ -13,8 +13,13 @@ import pytest
 import scipy.sparse as sp
 
 from mjformation.controllers import make_controller
-from mjformation.controllers.base import ControlSetup, Observation, ParamError
-from mjformation.controllers.lqr import dlqr
+from mjformation.controllers.barriers import (
+    Braking,
+    ObstacleTable,
+    braking_lookahead,
+    ray_braking,
+    segment_closest,
+)
 from mjformation.controllers.mpc import (
     CondensedMpcProblem,
     Linearisation,
@@ -23,18 +28,15 @@ from mjformation.controllers.mpc import (
     MpcProblem,
     build_mpc_qp,
 )
-from mjformation.controllers.mpc_thesis import MpcThesisController
-from mjformation.controllers.qp_barriers import (
-    Braking,
-    ObstacleTable,
-    braking_lookahead,
-    ray_braking,
-    segment_closest,
-)
-from mjformation.controllers.qp_osqp import OsqpQp, osqp_settings
-from mjformation.dynamics import double_integrator_axis
-from mjformation.geometry import Box, Sphere, obstacles_from_configs, signed_distances
+from mjformation.controllers.thesis.mpc import MpcThesisController
+from mjformation.core.dynamics import double_integrator_axis
+from mjformation.core.types import ControlSetup, Observation
+from mjformation.core.validation import ParamError
+from mjformation.geometry import Box, Sphere, signed_distances
+from mjformation.qp.osqp import OsqpQp, osqp_settings
+from mjformation.qp.riccati import dlqr
 from mjformation.scenario.load import load_scenario
+from mjformation.scenario.obstacles import obstacles_from_configs
 from mjformation.sim.loop import run
 from tests.test_clf_cbf import boxed_in, exact_next, model, ref_sample, thesis_scene
 
@@ -489,7 +491,7 @@ def clearances(traj, sc):
 def test_h1_is_recursively_feasible_on_the_thesis_scenes(scene):
     """The issue's cases: h = 1 used to relax (L1 slack) and enter the margin after slot
     shifts and in front of the impassable obstacle field; now every step is a hard solve."""
-    from mjformation.controllers.qp_osqp import BACKUP_AVAILABLE
+    from mjformation.qp.osqp import BACKUP_AVAILABLE
 
     sc = load_scenario(SCENES / f"{scene}.yaml", ["sim.plant=linear"])
     res = run(sc, controller=make_controller("mpc", {"horizon": 1}), plant="linear")

@@ -12,18 +12,15 @@ import pytest
 import scipy.sparse as sp
 
 from mjformation.campaign.compare import compare_specs
-from mjformation.controllers.base import AgentModel, Observation
-from mjformation.controllers.mpc_thesis import (
-    QP_INFEASIBLE,
-    QP_MAX_ITER,
-    QP_SOLVED,
+from mjformation.controllers.thesis.mpc import (
     SLACK_WEIGHT,
     CondensedProblem,
     MpcThesisController,
     prediction_matrices,
-    solve_dense_qp,
     stack_reference,
 )
+from mjformation.core.types import AgentModel, Observation
+from mjformation.qp.dense_dual import QP_INFEASIBLE, QP_MAX_ITER, QP_SOLVED, solve_dense_qp
 from mjformation.scenario.load import load_scenario
 from mjformation.sim.loop import run
 

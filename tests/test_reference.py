@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
+from mjformation.core.config import FormationConfig
 from mjformation.formation.reference import make_reference
 from mjformation.formation.shapes import formation_width, offsets
 from mjformation.scenario.load import load_scenario
-from mjformation.scenario.schema import FormationConfig
 
 from .conftest import SCENES
 

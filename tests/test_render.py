@@ -8,17 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjformation.errors import RenderError
-from mjformation.geometry import from_config
-from mjformation.render.gl import active_backend, check_gl, render_error
-from mjformation.render.palette import agent_colors
-from mjformation.render.plots import (
-    cumulative_distance,
-    cumulative_energy,
-    formation_error,
-    plot_run,
-)
-from mjformation.scenario.schema import (
+from mjformation.core.config import (
     AgentsConfig,
     FormationConfig,
     ObstacleConfig,
@@ -27,7 +17,17 @@ from mjformation.scenario.schema import (
     Scenario,
     SimConfig,
 )
+from mjformation.core.errors import RenderError
+from mjformation.render.gl import active_backend, check_gl, render_error
+from mjformation.render.plots import (
+    cumulative_distance,
+    cumulative_energy,
+    formation_error,
+    plot_run,
+)
+from mjformation.scenario.obstacles import from_config
 from mjformation.scene import build_scene
+from mjformation.scene.palette import agent_colors
 
 W, H = 160, 120
 

@@ -24,8 +24,9 @@ import numpy as np
 import pytest
 
 from mjformation.controllers import make_controller
-from mjformation.geometry import obstacles_from_configs, signed_distances
+from mjformation.geometry import signed_distances
 from mjformation.scenario.load import load_scenario_dict
+from mjformation.scenario.obstacles import obstacles_from_configs
 from mjformation.sim.loop import run
 
 N_SCENES = 200
@@ -78,8 +79,8 @@ def random_scene(seed: int) -> dict:
                        "wall_thickness": float(rng.uniform(0.2, 0.6)),
                        "height": float(rng.uniform(1.0, 3.0))}
             cfg["margin"] = margin
+            from mjformation.core.config import ObstacleConfig
             from mjformation.scenario.load import build_dataclass
-            from mjformation.scenario.schema import ObstacleConfig
 
             new = obstacles_from_configs([build_dataclass(ObstacleConfig, dict(cfg), "<t>",
                                                           "o")], dim)

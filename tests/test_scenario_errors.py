@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from mjformation.cli import main
-from mjformation.errors import ScenarioError
+from mjformation.core.errors import ScenarioError
 from mjformation.scenario.load import load_scenario, load_scenario_dict
 
 from .conftest import SCENES, make_raw
@@ -154,7 +154,7 @@ def test_bad_list_index_and_gl_variable(capsys, monkeypatch):
 ])
 def test_controller_parameter_checks_name_the_field_and_value(name, params, field):
     from mjformation.controllers import make_controller
-    from mjformation.controllers.base import ParamError
+    from mjformation.core.validation import ParamError
 
     with pytest.raises(ParamError) as info:
         make_controller(name, params)

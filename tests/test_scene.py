@@ -6,8 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjformation.geometry import from_config
-from mjformation.scenario.schema import (
+from mjformation.core.config import (
     AgentsConfig,
     FormationConfig,
     ObstacleConfig,
@@ -16,6 +15,7 @@ from mjformation.scenario.schema import (
     Scenario,
     SimConfig,
 )
+from mjformation.scenario.obstacles import from_config
 from mjformation.scene import build_scene
 
 AXES = "xyz"

@@ -21,7 +21,7 @@ from multiprocessing import get_context
 from typing import Any
 
 from mjformation.campaign.worker import execute_spec
-from mjformation.errors import MjformationError
+from mjformation.core.errors import MjformationError
 
 EXECUTORS = ("serial", "local", "ray")
 

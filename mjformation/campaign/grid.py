@@ -25,8 +25,8 @@ from typing import Any
 import yaml
 
 from mjformation.campaign.spec import RunSpec
-from mjformation.errors import ScenarioError
-from mjformation.scenario.load import SCENES_DIR
+from mjformation.core.errors import ScenarioError
+from mjformation.core.paths import SCENES_DIR
 
 CAMPAIGN_KEYS = ("name", "base", "seed", "controllers", "plants", "grid", "runs", "video",
                  "description")

@@ -16,7 +16,7 @@ from typing import Any
 from mjformation.campaign.executors import make_executor
 from mjformation.campaign.spec import RunSpec
 from mjformation.campaign.store import ResultStore
-from mjformation.errors import ScenarioError
+from mjformation.core.errors import ScenarioError
 
 
 @dataclass

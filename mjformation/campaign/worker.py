@@ -23,7 +23,7 @@ def execute_spec(spec_dict: dict[str, Any], run_dir: str | None = None) -> dict[
     os.environ.setdefault("MUJOCO_GL", "egl")
     from mjformation.campaign.spec import RunSpec
     from mjformation.campaign.store import versions
-    from mjformation.errors import PhysicsError
+    from mjformation.core.errors import PhysicsError
     from mjformation.scenario.load import load_scenario
     from mjformation.sim.loop import run
 

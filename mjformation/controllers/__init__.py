@@ -7,12 +7,12 @@ import importlib
 from collections.abc import Mapping
 from typing import Any
 
-from mjformation.controllers.base import (
+from mjformation.controllers.base import Controller
+from mjformation.core.types import (
     ACCELERATION,
     VELOCITY,
     AgentModel,
     Command,
-    Controller,
     ControlSetup,
     Observation,
     RefSample,
@@ -22,9 +22,9 @@ from mjformation.controllers.base import (
 CONTROLLERS: dict[str, str] = {
     "lqr": "mjformation.controllers.lqr:LqrController",
     "clf_cbf": "mjformation.controllers.clf_cbf:ClfCbfController",
-    "clf_cbf_thesis": "mjformation.controllers.clf_cbf_thesis:ClfCbfThesisController",
+    "clf_cbf_thesis": "mjformation.controllers.thesis.clf_cbf:ClfCbfThesisController",
     "mpc": "mjformation.controllers.mpc:MpcController",
-    "mpc_thesis": "mjformation.controllers.mpc_thesis:MpcThesisController",
+    "mpc_thesis": "mjformation.controllers.thesis.mpc:MpcThesisController",
     "mpc_nlp": "mjformation.controllers.mpc_nlp:MpcNlpController",
     "hinf": "mjformation.controllers.hinf:HinfController",
 }

@@ -80,7 +80,7 @@ answer) runs only when the guess does not settle, and after a miss the guess wai
 (the same normal on the same inputs), so holding both made the KKT matrix singular and the
 guess fail; of two such rows the one binding along the normal is kept (the other is then met,
 which the next pass checks like any row). The passes are one compiled call
-(:mod:`~mjformation.controllers.active_set`, numba). Measured (wave_many): the guess answers 199 of
+(:mod:`~mjformation.qp.active_set`, numba). Measured (wave_many): the guess answers 199 of
 the 200 steps (was 151: 18 misses, all two parallel rows added together, and 31 steps waiting
 after them; 130 in one pass, 66 in two), step 0.112 -> 0.095 ms (earlier 0.145 -> 0.12 with the
 guess itself); the answers equal OSQP's polished ones (tested to 1e-7), the closed loop to
@@ -96,39 +96,26 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from mjformation.controllers.active_set import SOLVED as SOLVED_EXACT
-from mjformation.controllers.active_set import ActiveSetQp
-from mjformation.controllers.base import (
+from mjformation.controllers.barriers import ObstacleTable, PairPattern, gather_slots, select_slots
+from mjformation.controllers.base import Controller
+from mjformation.core.numeric import einsum
+from mjformation.core.types import (
     ACCELERATION,
     FALLBACK,
     RELAXED,
     SOLVED,
     AgentModel,
     Command,
-    Controller,
     ControlSetup,
     Observation,
-    ParamError,
     RefSample,
     SolveInfo,
-    check_integer,
-    check_positive,
 )
-from mjformation.controllers.lqr import dlqr
-from mjformation.controllers.qp_barriers import (
-    ObstacleTable,
-    PairPattern,
-    gather_slots,
-    select_slots,
-)
-from mjformation.controllers.qp_osqp import (
-    BACKUP_AVAILABLE,
-    OsqpQp,
-    QpSolution,
-    csc_with_map,
-    osqp_settings,
-)
-from mjformation.numeric import einsum
+from mjformation.core.validation import ParamError, check_integer, check_positive
+from mjformation.qp.active_set import SOLVED as SOLVED_EXACT
+from mjformation.qp.active_set import ActiveSetQp
+from mjformation.qp.osqp import BACKUP_AVAILABLE, OsqpQp, QpSolution, csc_with_map, osqp_settings
+from mjformation.qp.riccati import dlqr
 
 INF = np.inf
 OBJECTIVES = ("nominal", "min_norm")

@@ -43,17 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from mjformation.controllers.base import (
-    ANALYTIC,
-    VELOCITY,
-    Command,
-    Controller,
-    ControlSetup,
-    Observation,
-    ParamError,
-    SolveInfo,
-    check_positive,
-)
+from mjformation.controllers.base import Controller
+from mjformation.controllers.hinf_index import DISTURBANCES
 from mjformation.controllers.potentials import (
     CUTOFFS,
     ObstacleField,
@@ -62,8 +53,9 @@ from mjformation.controllers.potentials import (
     pair_gain_bound,
     phi,
 )
+from mjformation.core.types import ANALYTIC, VELOCITY, Command, ControlSetup, Observation, SolveInfo
+from mjformation.core.validation import ParamError, check_positive
 from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_graph_spec, make_graph
-from mjformation.hinf_index import DISTURBANCES
 
 DRIFTS = ("reference", "paper", "none")
 _ANALYTIC_INFO = SolveInfo(status=ANALYTIC)  # frozen: one instance serves every step
@@ -93,7 +85,7 @@ class HinfParams:
     [s^2]: the denominator weights of the H-infinity index (13); index_disturbance: which
     signal is w in (13), ``exogenous`` (the obstacles' unit-charge field without the cut-off,
     rho and delta being the reaction) or ``applied`` (w as applied); see
-    :mod:`mjformation.hinf_index`.
+    :mod:`mjformation.controllers.hinf_index`.
     """
 
     S_a: float = 8.1
@@ -247,7 +239,7 @@ class HinfController(Controller):
         self._last_obstacles: Any = None
 
     def _scenario_error(self, message: str, key: str, value: Any) -> None:
-        from mjformation.errors import ScenarioError
+        from mjformation.core.errors import ScenarioError
 
         raise ScenarioError(message, self._file or "<scenario>", key, value)
 
@@ -514,7 +506,7 @@ class HinfController(Controller):
     def run_metrics(self, trajectory: Any) -> dict[str, Any]:
         """The paper's metrics (``{"hinf": {...}, "hinf_index": ..., "rho_min": ...}``),
         merged into metrics.json by the loop; both readings of w in the index (13)."""
-        from mjformation.hinf_index import hinf_metrics
+        from mjformation.controllers.hinf_index import hinf_metrics
 
         stats = self.stats()
         if self.field is not None:

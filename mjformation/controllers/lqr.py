@@ -21,32 +21,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
-from mjformation.controllers.base import (
+from mjformation.controllers.base import Controller
+from mjformation.core.types import (
     ACCELERATION,
     ANALYTIC,
     AgentModel,
     Command,
-    Controller,
     ControlSetup,
     Observation,
     SolveInfo,
-    check_positive,
 )
+from mjformation.core.validation import check_positive
+from mjformation.qp.riccati import dlqr
 
 _ANALYTIC = SolveInfo(status=ANALYTIC)  # shared, read-only: nothing to solve
 _SATURATED = SolveInfo(status=ANALYTIC, message="saturated")
 THESIS_A_AXIS = np.array([[1.0, 1.0], [0.0, 1.0]])
 THESIS_B_AXIS = np.array([[0.0], [1.0]])
-
-
-def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray,
-                                                                             np.ndarray]:
-    """Discrete LQR: (K (m, n), P (n, n)) with u = -K x and optimal cost x0' P x0."""
-    P = solve_discrete_are(A, B, Q, R)
-    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    return K, P
 
 
 @dataclass(frozen=True)

@@ -99,7 +99,7 @@ before (warm-started with those multipliers). Why: the active set moves little f
 step, and on wave_many the guess answers 184 of 200 steps at h = 10 (2.6 passes on
 average, ~0.27 ms, against ~0.8 ms for OSQP's update, refactorisation and solve plus the
 refinement) and 199 of 200 at h = 1 (~0.05 ms in numpy; the condensed form's passes are now
-one compiled call, :mod:`~mjformation.controllers.active_set`, ~5 us). The answers are exact
+one compiled call, :mod:`~mjformation.qp.active_set`, ~5 us). The answers are exact
 minimisers, so the
 closed loop equals the OSQP one to 2e-6 (h = 10) / 2e-14 (h = 1) in position.
 SolveInfo.solver_status ``solved (active set)``, iterations 0. SolveInfo.violation: the worst
@@ -119,27 +119,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgesv as _dgesv
 
-from mjformation.controllers.active_set import SOLVED as EXACT_SOLVED
-from mjformation.controllers.active_set import ActiveSetQp
-from mjformation.controllers.base import (
-    ACCELERATION,
-    FALLBACK,
-    RELAXED,
-    SOLVED,
-    AgentModel,
-    Command,
-    Controller,
-    ControlSetup,
-    Observation,
-    ParamError,
-    RefSample,
-    SolveInfo,
-    check_integer,
-    check_positive,
-)
-from mjformation.controllers.clf_cbf import QpMatrices
-from mjformation.controllers.lqr import dlqr
-from mjformation.controllers.qp_barriers import (
+from mjformation.controllers.barriers import (
     Braking,
     ObstacleTable,
     PairPattern,
@@ -148,7 +128,25 @@ from mjformation.controllers.qp_barriers import (
     select_slots,
     unit_pairs,
 )
-from mjformation.controllers.qp_osqp import (
+from mjformation.controllers.base import Controller
+from mjformation.controllers.clf_cbf import QpMatrices
+from mjformation.core.numeric import einsum
+from mjformation.core.types import (
+    ACCELERATION,
+    FALLBACK,
+    RELAXED,
+    SOLVED,
+    AgentModel,
+    Command,
+    ControlSetup,
+    Observation,
+    RefSample,
+    SolveInfo,
+)
+from mjformation.core.validation import ParamError, check_integer, check_positive
+from mjformation.qp.active_set import SOLVED as EXACT_SOLVED
+from mjformation.qp.active_set import ActiveSetQp
+from mjformation.qp.osqp import (
     BACKUP_AVAILABLE,
     OsqpQp,
     PatternRows,
@@ -156,7 +154,7 @@ from mjformation.controllers.qp_osqp import (
     csc_with_map,
     osqp_settings,
 )
-from mjformation.numeric import einsum
+from mjformation.qp.riccati import dlqr
 
 # the ufuncs' reductions called directly: ndarray.max / .min / .any add a Python wrapper of
 # ~0.5-1 us per call (the same results; ~15 such calls per MPC step)
@@ -845,7 +843,7 @@ class MpcProblem:
         values, by a primal-dual active-set iteration from OSQP's iterate (x, y), or None;
         then also a flag (the start guess was already the optimal active set) and the worst
         row violation of z. The condensed form runs the compiled passes of
-        :mod:`~mjformation.controllers.active_set` (no states: the module's QP as it is); the
+        :mod:`~mjformation.qp.active_set` (no states: the module's QP as it is); the
         sparse form runs the same passes here in numpy.
 
         With the states eliminated (E = Z W + F, :meth:`_reduction`) and the active rows

@@ -37,22 +37,21 @@ from typing import Any
 
 import numpy as np
 
-from mjformation.controllers.base import (
+from mjformation.controllers.base import Controller
+from mjformation.controllers.clf_cbf import braking_input
+from mjformation.controllers.mpc import MpcCostParams, ReferencePreview
+from mjformation.core.errors import SolverError
+from mjformation.core.types import (
     ACCELERATION,
     FALLBACK,
     SOLVED,
     Command,
-    Controller,
     ControlSetup,
     Observation,
     SolveInfo,
-    check_integer,
-    check_positive,
 )
-from mjformation.controllers.clf_cbf import braking_input
-from mjformation.controllers.lqr import dlqr
-from mjformation.controllers.mpc import MpcCostParams, ReferencePreview
-from mjformation.errors import SolverError
+from mjformation.core.validation import check_integer, check_positive
+from mjformation.qp.riccati import dlqr
 
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -238,7 +237,7 @@ class MpcNlpController(Controller):
         self.plan: tuple[np.ndarray, np.ndarray] | None = None
         self.plan_step = -10
         if nm:
-            from mjformation.controllers.qp_barriers import ObstacleTable
+            from mjformation.controllers.barriers import ObstacleTable
 
             self.mesh_table = ObstacleTable.build([self.obstacles[o] for o in
                                                    self.mesh_obstacles], d, m.radius,

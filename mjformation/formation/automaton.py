@@ -78,9 +78,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mjformation.controllers.base import RefSample
-from mjformation.errors import ScenarioError
-from mjformation.scenario.schema import ASSIGNMENTS, SHAPES, FormationConfig
+from mjformation.core.config import ASSIGNMENTS, SHAPES, FormationConfig
+from mjformation.core.errors import ScenarioError
+from mjformation.core.types import RefSample
 
 if TYPE_CHECKING:
     from mjformation.formation.reference import CentrePath

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from mjformation.controllers.base import RefSample
-from mjformation.errors import ScenarioError
+from mjformation.core.errors import ScenarioError
+from mjformation.core.types import RefSample
 from mjformation.formation.shapes import nearest_assignment, offsets
 
 # Per kind: allowed params and their defaults. Vectors default to the scene dimension.

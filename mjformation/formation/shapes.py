@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from mjformation.scenario.schema import FormationConfig
+from mjformation.core.config import FormationConfig
 
 
 def _circle(n: int, radius: float, phase_deg: float) -> np.ndarray:

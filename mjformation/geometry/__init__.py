@@ -2,16 +2,14 @@
 and boundary quadrature, for spheres, boxes, cylinders, capsules, convex meshes and point
 obstacles, in d = 2 (the xy cross-section) or d = 3.
 
-Build a scene's obstacles with :func:`obstacles_from_configs`; place them in MuJoCo with
-:func:`mjcf_geom_spec`.
+A scenario's obstacles are built by :func:`mjformation.scenario.obstacles.obstacles_from_configs`;
+:func:`mjcf_geom_spec` places them in MuJoCo.
 """
 
-from mjformation.geometry.assets import ASSETS_DIR, asset_path
 from mjformation.geometry.base import BoundarySamples, Obstacle
 from mjformation.geometry.box import Box
 from mjformation.geometry.capsule import Capsule
 from mjformation.geometry.cylinder import Cylinder
-from mjformation.geometry.factory import from_config, obstacles_from_configs
 from mjformation.geometry.mesh import ConvexMesh
 from mjformation.geometry.mjcf import POINT_MARKER_RADIUS, mjcf_geom_spec
 from mjformation.geometry.point import PointObstacle
@@ -20,7 +18,6 @@ from mjformation.geometry.sphere import Sphere
 from mjformation.geometry.trench import trench_walls
 
 __all__ = [
-    "ASSETS_DIR",
     "POINT_MARKER_RADIUS",
     "BoundarySamples",
     "Box",
@@ -30,11 +27,8 @@ __all__ = [
     "Obstacle",
     "PointObstacle",
     "Sphere",
-    "asset_path",
-    "from_config",
     "mjcf_geom_spec",
     "min_clearance",
-    "obstacles_from_configs",
     "signed_distances",
     "trench_walls",
 ]

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mjformation.core.numeric import einsum
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import (
     as_points,
@@ -28,7 +29,6 @@ from mjformation.geometry._frames import (
 )
 from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
 from mjformation.geometry.base import BoundarySamples
-from mjformation.numeric import einsum
 
 
 def boxes_distance_gradient(centers: np.ndarray, rotations: np.ndarray, half_sizes: np.ndarray,

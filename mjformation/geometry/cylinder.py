@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mjformation.core.numeric import einsum
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import (
     as_points,
@@ -29,7 +30,6 @@ from mjformation.geometry._frames import (
 from mjformation.geometry._shape import Shape
 from mjformation.geometry.base import BoundarySamples
 from mjformation.geometry.sphere import ball_distance, ball_gradient, ball_samples
-from mjformation.numeric import einsum
 
 
 def cylinders_distance_gradient(centers: np.ndarray, rotations: np.ndarray, radii: np.ndarray,

@@ -18,11 +18,11 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull
 
+from mjformation.core.paths import asset_path
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import as_points, as_vector, euler3, euler_to_matrix, positive
 from mjformation.geometry._polytope import polytope_query
 from mjformation.geometry._shape import Shape
-from mjformation.geometry.assets import asset_path
 from mjformation.geometry.base import BoundarySamples
 
 

@@ -7,6 +7,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from mjformation.core.numeric import einsum
 from mjformation.geometry.base import Obstacle
 from mjformation.geometry.box import Box, boxes_distance_gradient, boxes_segment_parameter
 from mjformation.geometry.cylinder import Cylinder, cylinders_distance_gradient
@@ -16,7 +17,6 @@ from mjformation.geometry.sphere import (
     balls_segment_parameter,
     balls_signed_distance,
 )
-from mjformation.numeric import einsum
 
 
 def signed_distances(obstacles: Sequence[Obstacle], p: np.ndarray) -> np.ndarray:

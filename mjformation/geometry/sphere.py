@@ -12,11 +12,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mjformation.core.numeric import einsum
 from mjformation.geometry import _quadrature as quad
 from mjformation.geometry._frames import as_points, as_vector, positive, unit_rows
 from mjformation.geometry._shape import DEFAULT_HEIGHT, Shape
 from mjformation.geometry.base import BoundarySamples
-from mjformation.numeric import einsum
 
 
 def ball_distance(center: np.ndarray, radius: float, p: np.ndarray) -> np.ndarray:

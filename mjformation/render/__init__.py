@@ -9,14 +9,15 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from mjformation.render.gl import check_gl, default_gl_env
+from mjformation.core.gl_env import default_gl_env
+from mjformation.render.gl import check_gl
 
 __all__ = ["VideoRecorder", "agent_colors", "check_gl", "default_gl_env", "plot_run"]
 
 _LAZY = {
     "VideoRecorder": "mjformation.render.video",
     "plot_run": "mjformation.render.plots",
-    "agent_colors": "mjformation.render.palette",
+    "agent_colors": "mjformation.scene.palette",
 }
 
 

@@ -9,7 +9,7 @@ EGL to OSMesa: switching needs a fresh process. So this module
   only takes effect if nothing imported ``mujoco`` / ``dm_control`` before;
 * probes a backend in a child ``python -c`` process (:func:`probe_backend`), so a caller that
   has not imported mujoco yet can choose a working backend before the run (:func:`check_gl`);
-* turns every failure into :class:`~mjformation.errors.RenderError` saying what was tried and
+* turns every failure into :class:`~mjformation.core.errors.RenderError` saying what was tried and
   how to fix it.
 
 Imports nothing heavy (no mujoco, no OpenGL) so it is safe to import first.
@@ -21,10 +21,9 @@ import os
 import subprocess
 import sys
 
-from mjformation.errors import RenderError
+from mjformation.core.errors import RenderError
+from mjformation.core.gl_env import DEFAULT_BACKEND, PLATFORM_OF, default_gl_env
 
-DEFAULT_BACKEND = "egl"
-_PLATFORM_OF = {"egl": "egl", "osmesa": "osmesa"}  # PYOPENGL_PLATFORM each backend needs
 _PROBE = (
     "import mujoco\n"
     "m = mujoco.MjModel.from_xml_string("
@@ -44,19 +43,6 @@ FIX_HINT = (
 _checked: str | None = None  # backend verified in this process
 
 
-def default_gl_env() -> str:
-    """Set ``MUJOCO_GL`` to ``egl`` if unset and ``PYOPENGL_PLATFORM`` to match; return it.
-
-    A mismatched ``PYOPENGL_PLATFORM`` (e.g. ``egl`` with ``MUJOCO_GL=osmesa``) makes MuJoCo's
-    import fail, so it is corrected while PyOpenGL is not yet imported.
-    """
-    backend = os.environ.setdefault("MUJOCO_GL", DEFAULT_BACKEND).strip().lower()
-    platform = _PLATFORM_OF.get(backend)
-    if platform and "OpenGL" not in sys.modules:
-        os.environ["PYOPENGL_PLATFORM"] = platform
-    return backend
-
-
 def active_backend() -> str:
     """The backend this process uses (fixed once mujoco is imported) or will use."""
     ctx = sys.modules.get("mujoco.rendering.classic.gl_context")
@@ -68,7 +54,7 @@ def active_backend() -> str:
 def _backend_env(backend: str) -> dict[str, str]:
     env = dict(os.environ)
     env["MUJOCO_GL"] = backend
-    platform = _PLATFORM_OF.get(backend)
+    platform = PLATFORM_OF.get(backend)
     if platform:
         env["PYOPENGL_PLATFORM"] = platform
     else:
@@ -124,8 +110,8 @@ def render_error(backend: str, detail: str) -> RenderError:
         if ok:
             working.append(other)
     advice = (f"Backend {working[0]!r} works: restart with MUJOCO_GL={working[0]}"
-              + (f" PYOPENGL_PLATFORM={_PLATFORM_OF[working[0]]}"
-                 if working[0] in _PLATFORM_OF else "")
+              + (f" PYOPENGL_PLATFORM={PLATFORM_OF[working[0]]}"
+                 if working[0] in PLATFORM_OF else "")
               + " (MuJoCo picks its GL backend when first imported, so a running process "
                 "cannot switch). " if working else "")
     return RenderError("Off-screen rendering failed. Tried: " + "; ".join(tried) + ". "
@@ -156,7 +142,7 @@ def check_gl() -> str:
         if ok:
             os.environ.update({k: v for k, v in _backend_env(backend).items()
                                if k in ("MUJOCO_GL", "PYOPENGL_PLATFORM")})
-            if backend not in _PLATFORM_OF:
+            if backend not in PLATFORM_OF:
                 os.environ.pop("PYOPENGL_PLATFORM", None)
             _checked = backend
             return backend

@@ -26,7 +26,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
 from mjformation.metrics import distance_series, energy_series, formation_error_series
-from mjformation.render.palette import agent_colors
+from mjformation.scene.palette import agent_colors
 
 OBSTACLE_FACE = (0.42, 0.45, 0.52)
 DPI = 120

@@ -25,8 +25,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from mjformation.core.config import CAMERAS, RenderConfig
 from mjformation.render.gl import active_backend, render_error
-from mjformation.scenario.schema import CAMERAS, RenderConfig
 from mjformation.scene.builder import Scene
 
 TRAIL_ALPHA = 0.8  # alpha of the newest trail segment

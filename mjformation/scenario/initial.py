@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjformation.errors import ScenarioError
-from mjformation.scenario.schema import Scenario
+from mjformation.core.config import Scenario
+from mjformation.core.errors import ScenarioError
 
 _MAX_DRAWS = 10_000
 
@@ -64,7 +64,8 @@ def initial_state(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
 def check_initial_state(scenario: Scenario) -> None:
     """ScenarioError if agents start overlapping each other or inside an obstacle."""
-    from mjformation.geometry import obstacles_from_configs, signed_distances
+    from mjformation.geometry import signed_distances
+    from mjformation.scenario.obstacles import obstacles_from_configs
 
     ag = scenario.agents
     file = scenario.source

@@ -1,9 +1,9 @@
-"""Load and validate scenario files into :class:`~mjformation.scenario.schema.Scenario`.
+"""Load and validate scenario files into :class:`~mjformation.core.config.Scenario`.
 
 Everything a run needs is checked here, before any work starts: unknown keys, wrong types,
 NaN, non-positive sizes, a control period that is not a multiple of the timestep, agents that
 start overlapping each other or inside an obstacle, controller parameters. Each problem is a
-:class:`~mjformation.errors.ScenarioError` naming the file, the key path and the value.
+:class:`~mjformation.core.errors.ScenarioError` naming the file, the key path and the value.
 
 ``overrides`` are ``key.path=value`` strings (the CLI's ``--set``); the value is parsed as YAML,
 so ``--set sim.steps=50`` gives an int and ``--set obstacles=[]`` a list.
@@ -23,13 +23,13 @@ from typing import Any
 
 import yaml
 
-from mjformation.errors import ScenarioError
-from mjformation.scenario import schema as S
+from mjformation.core import config as S
+from mjformation.core.errors import ScenarioError
+from mjformation.core.paths import SCENES_DIR
 
 TOP_LEVEL = ("name", "description", "sim", "agents", "formation", "reference", "obstacles",
              "controller", "render", "automaton")
 
-SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 
 
 # ----------------------------------------------------------------------------- raw dict level
@@ -346,7 +346,7 @@ def _obstacles(raw: Any, file: str, dim: int) -> tuple[S.ObstacleConfig, ...]:
                 raise ScenarioError("must not be the zero vector", file, f"{key}.direction",
                                     ob.direction)
         if kind == "mesh":
-            from mjformation.geometry import asset_path
+            from mjformation.core.paths import asset_path
 
             try:
                 asset_path(ob.file)

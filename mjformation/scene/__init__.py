@@ -1,7 +1,7 @@
 """scene: the MJCF model of a scenario (agents, obstacles, floor, lights, cameras, markers)."""
 
 # Imported first: defaults MUJOCO_GL before mujoco / dm_control are imported (see render.gl).
-from mjformation.render.gl import default_gl_env  # isort: skip
+from mjformation.core.gl_env import default_gl_env  # isort: skip
 
 from mjformation.scene.builder import Scene, build_scene, compile_model, scene_extent
 

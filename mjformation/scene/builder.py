@@ -43,9 +43,9 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from mjformation.errors import ScenarioError
-from mjformation.render.palette import agent_colors
-from mjformation.scenario.schema import QUALITIES, Scenario
+from mjformation.core.config import QUALITIES, Scenario
+from mjformation.core.errors import ScenarioError
+from mjformation.scene.palette import agent_colors
 
 AXES = ("x", "y", "z")
 AGENT_CONTYPE, AGENT_CONAFFINITY = 1, 1

@@ -23,22 +23,15 @@ from typing import Any
 import numpy as np
 
 from mjformation.controllers import Controller, controller_class
-from mjformation.controllers.base import (
-    FALLBACK,
-    VELOCITY,
-    Command,
-    ControlSetup,
-    Observation,
-    SolveInfo,
-)
-from mjformation.dynamics import agent_model
-from mjformation.errors import MjformationError, PhysicsError, ScenarioError
+from mjformation.core.config import Scenario
+from mjformation.core.dynamics import agent_model
+from mjformation.core.errors import MjformationError, PhysicsError, ScenarioError
+from mjformation.core.trajectory import Trajectory, TrajectoryLogger
+from mjformation.core.types import FALLBACK, VELOCITY, Command, ControlSetup, Observation, SolveInfo
 from mjformation.formation.reference import make_reference
-from mjformation.geometry import obstacles_from_configs
 from mjformation.metrics import compute_metrics
 from mjformation.scenario.initial import check_initial_state, initial_state
-from mjformation.scenario.schema import Scenario
-from mjformation.sim.log import Trajectory, TrajectoryLogger
+from mjformation.scenario.obstacles import obstacles_from_configs
 from mjformation.sim.plants import LinearPlant, MujocoPlant, Plant
 
 
@@ -198,7 +191,7 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
         metrics.update(extra(traj))
     result = RunResult(traj, metrics, error=error)
     if out_dir is not None:
-        from mjformation.sim.outputs import write_outputs
+        from mjformation.outputs.run_folder import write_outputs
 
         want_video = scenario.render.enabled if video is None else video
         result.out_dir = Path(out_dir)

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mjformation.controllers.base import ACCELERATION, VELOCITY, AgentModel
-from mjformation.errors import PhysicsError
+from mjformation.core.errors import PhysicsError
+from mjformation.core.types import ACCELERATION, VELOCITY, AgentModel
 
 # A velocity this many times the agents' velocity bound (or 1e3) is a divergence.
 _DIVERGENCE_FACTOR = 100.0

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from mjformation.controllers.base import Command, RefSample
+from mjformation.core.types import Command, RefSample
 
 
 @dataclass

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from mjformation.errors import ScenarioError
-from mjformation.geometry.assets import asset_path, assets_dir
+from mjformation.core.config import OBSTACLE_KINDS, ObstacleConfig
+from mjformation.core.errors import ScenarioError
+from mjformation.core.paths import asset_path, assets_dir
 from mjformation.geometry.base import Obstacle
 from mjformation.geometry.box import Box
 from mjformation.geometry.capsule import Capsule
@@ -19,7 +20,6 @@ from mjformation.geometry.mesh import ConvexMesh
 from mjformation.geometry.point import PointObstacle
 from mjformation.geometry.sphere import Sphere
 from mjformation.geometry.trench import trench_walls
-from mjformation.scenario.schema import OBSTACLE_KINDS, ObstacleConfig
 
 
 def _key(cfg: ObstacleConfig, field: str = "") -> str:

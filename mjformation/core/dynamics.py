@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from mjformation.controllers.base import AgentModel
-from mjformation.scenario.schema import AgentsConfig
+from mjformation.core.config import AgentsConfig
+from mjformation.core.types import AgentModel
 
 
 def double_integrator_axis(dt: float, damping_rate: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mjformation.sim.log import Trajectory
+from mjformation.core.trajectory import Trajectory
 
 
 def hermite(traj: Trajectory, t: float) -> tuple[np.ndarray, int]:
@@ -120,7 +120,7 @@ def write_outputs(result, scenario, obstacles: Sequence, out_dir: Path, video: b
         except Exception as exc:  # plots are a convenience; never lose the run for them
             metrics["plot_error"] = f"{type(exc).__name__}: {exc}"
     if video and traj.steps > 0:
-        from mjformation.errors import RenderError
+        from mjformation.core.errors import RenderError
 
         try:
             frames = render_replay(traj, scenario, obstacles, out_dir / "video.mp4",

@@ -43,9 +43,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mjformation.core.numeric import einsum
 from mjformation.geometry.base import Obstacle
 from mjformation.geometry.queries import ObstacleSet
-from mjformation.numeric import einsum
 
 DEFAULT_BACKOFF = 1e-3  # [units] safety-row back-off, above the QP residual (1e-5 relative)
 

@@ -31,22 +31,21 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from mjformation.controllers.base import (
+from mjformation.controllers.base import Controller
+from mjformation.controllers.clf_cbf import QpMatrices, braking_input
+from mjformation.core.types import (
     ACCELERATION,
     FALLBACK,
     RELAXED,
     SOLVED,
     AgentModel,
     Command,
-    Controller,
     ControlSetup,
     Observation,
-    ParamError,
     SolveInfo,
-    check_positive,
 )
-from mjformation.controllers.clf_cbf import QpMatrices, braking_input
-from mjformation.controllers.qp_osqp import OsqpQp, csc_with_map, osqp_settings
+from mjformation.core.validation import ParamError, check_positive
+from mjformation.qp.osqp import OsqpQp, csc_with_map, osqp_settings
 
 INF = np.inf
 

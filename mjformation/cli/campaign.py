@@ -85,7 +85,7 @@ def cmd_compare(args) -> int:
     from mjformation.campaign.runner import run_campaign
 
     if args.seeds < 1:
-        from mjformation.errors import ScenarioError
+        from mjformation.core.errors import ScenarioError
 
         raise ScenarioError("must be at least 1", "<cli>", "--seeds", args.seeds)
     specs = compare_specs(args.preset, args.trajectories, args.obstacles, args.rows, args.plant,

@@ -64,7 +64,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from mjformation.errors import SolverError
+from mjformation.core.errors import SolverError
 
 try:  # optional interior-point backup for QPs where ADMM stalls (see OsqpQp)
     import clarabel as _clarabel

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from mjformation.errors import MjformationError, PhysicsError, RenderError, ScenarioError
+from mjformation.core.errors import MjformationError, PhysicsError, RenderError, ScenarioError
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 1
@@ -180,7 +180,7 @@ def _register_extras() -> None:
     if "compare" in COMMANDS:  # main() may run many times in one process (tests)
         return
     try:
-        from mjformation.campaign import cli as campaign_cli
+        from mjformation.cli import campaign as campaign_cli
     except ImportError:
         return
     _EXTRA_COMMANDS.extend(campaign_cli.PARSERS)

@@ -161,7 +161,7 @@ def hinf_metrics(trajectory: Any, stats: Mapping[str, Any] | None = None, *,
     """The paper's metrics of a run, as ``{"hinf": {...}, "hinf_index": I, "rho_min": ...}``
     for metrics.json (the two top-level keys are the columns campaign tables and sweeps read).
 
-    trajectory: a :class:`~mjformation.sim.log.Trajectory` (t, positions, ref_positions,
+    trajectory: a :class:`~mjformation.core.trajectory.Trajectory` (t, positions, ref_positions,
     active, dt); stats: the controller's :meth:`HinfController.stats` plus, for the exogenous
     reading, ``w_unit_sq`` (T,) = sum_i |hat_w_i|^2 per step; None: no obstacles (the
     disturbance terms are 0). ``disturbance`` picks the reading of w in (13) that ``index``

@@ -1,0 +1,2 @@
+"""The bottom layer: value types, configuration dataclasses, the trajectory record, errors,
+parameter checks and package paths. It imports nothing else from mjformation."""
