@@ -122,7 +122,9 @@ class ControlSetup:
     model: the discrete agent model; obstacles: the obstacles at t = 0; preview(step) -> the
     reference at a (future) control step, for predictive controllers (steps past the end are
     extrapolated); n_steps: control steps in the run; seed: the run seed; scenario: the whole
-    scenario (read-only), for controllers that need more (e.g. the time unit).
+    scenario (read-only), for controllers that need more; time_unit: seconds per reference
+    time unit [s]; initial_positions, initial_velocities: (N, d) the state at t = 0 (None when
+    the caller does not know it yet: the controller then learns it from its first observation).
     """
 
     model: AgentModel
@@ -132,6 +134,8 @@ class ControlSetup:
     seed: int
     scenario: Scenario | None = None
     time_unit: float = 1.0
+    initial_positions: np.ndarray | None = None
+    initial_velocities: np.ndarray | None = None
 
 
 @dataclass(slots=True)

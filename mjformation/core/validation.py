@@ -6,9 +6,27 @@ path (``ScenarioError``), so a bad parameter reads ``file: mpc.horizon = 0: must
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
+
+
+def param(default: Any = dataclasses.MISSING, *, unit: str = "", doc: str,
+          default_factory: Any = dataclasses.MISSING) -> Any:
+    """A documented dataclass field for a controller's ``Params`` (or any config dataclass).
+
+    ``unit``: the SI-like unit in brackets' words (``"s"``, ``"units/s^2"``, ``""`` for a
+    pure number); ``doc``: one sentence on what it means. ``mjformation describe`` and
+    ``docs/scenario.md``'s controller tables are generated from this metadata.
+    """
+    return dataclasses.field(default=default, default_factory=default_factory,
+                             metadata={"unit": unit, "doc": doc})
+
+
+def field_doc(f: dataclasses.Field) -> tuple[str, str]:
+    """(unit, doc) of a field made with :func:`param` (("", "") for a plain field)."""
+    return f.metadata.get("unit", ""), f.metadata.get("doc", "")
 
 
 class ParamError(ValueError):

@@ -110,7 +110,8 @@ def run(scenario: Scenario, controller: str | Controller | None = None, plant: s
 
     setup = ControlSetup(model=model, obstacles=tuple(obstacles), preview=preview,
                          n_steps=n_steps, seed=sim.seed, scenario=scenario,
-                         time_unit=reference.time_unit)
+                         time_unit=reference.time_unit, initial_positions=p0,
+                         initial_velocities=v0)
     wall0 = time.perf_counter()  # the run's wall time includes the controller's set-up
     ctrl.reset(setup)
     # after reset: a thesis variant decides its disturbance in its pre-run (Algorithm 2.1)
