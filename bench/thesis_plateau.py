@@ -14,7 +14,7 @@ import math
 
 from mjformation.metrics import formation_error_series
 from mjformation.scenario.load import load_scenario
-from mjformation.sim.loop import run
+from mjformation.api import run
 
 CASES = (("clf_cbf_thesis", ()), ("mpc_thesis", ("mpc_thesis.horizon=1",)),
          ("mpc_thesis", ("mpc_thesis.horizon=10",)))

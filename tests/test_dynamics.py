@@ -93,7 +93,7 @@ def test_discrete_model_matches_mujoco(dim, dt, timestep, mass, damping):
 
 
 def test_linear_and_mujoco_plants_agree_without_contact():
-    from mjformation.sim.loop import run
+    from mjformation.api import run
 
     raw = make_raw(sim={"control_period": 0.1, "steps": 30, "plant": "mujoco"},
                    agents={"count": 3, "initial": {"kind": "circle", "radius": 2.0}})

@@ -9,7 +9,7 @@ from mjformation.cli import main
 from mjformation.core.errors import PhysicsError
 from mjformation.scenario.load import load_scenario, load_scenario_dict
 from mjformation.sim import plants
-from mjformation.sim.loop import run
+from mjformation.api import run
 
 from .conftest import SCENES, make_raw
 
@@ -94,7 +94,7 @@ def test_run_writes_video_with_expected_frames(tmp_path):
     import imageio_ffmpeg
 
     sc = load_scenario(SCENES / "wave_one.yaml", ["sim.steps=20"])
-    res = run(sc, out_dir=tmp_path, video=True)
+    res = run(sc, out=tmp_path, video=True)
     # 20 steps of 0.5 s at speed 4 and 30 fps: a frame every 4/30 s -> floor(10 / (4/30)) + 1
     expected = int(np.floor(20 * 0.5 / (4.0 / 30.0) + 1e-9)) + 1
     assert res.metrics["video"]["frames"] == expected

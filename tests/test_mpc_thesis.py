@@ -22,7 +22,7 @@ from mjformation.controllers.thesis.mpc import (
 from mjformation.core.types import AgentModel, Observation
 from mjformation.qp.dense_dual import QP_INFEASIBLE, QP_MAX_ITER, QP_SOLVED, solve_dense_qp
 from mjformation.scenario.load import load_scenario
-from mjformation.sim.loop import run
+from mjformation.api import run
 
 A_AXIS = np.array([[1.0, 0.5], [0.0, 1.0]])
 B_AXIS = np.array([[0.125], [0.5]])

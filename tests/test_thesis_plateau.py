@@ -7,7 +7,7 @@ import pytest
 
 from mjformation.metrics import formation_error_series
 from mjformation.scenario.load import load_scenario
-from mjformation.sim.loop import run
+from mjformation.api import run
 
 
 def final_error(ctrl, base, *extra):

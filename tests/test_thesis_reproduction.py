@@ -5,7 +5,7 @@ import pytest
 
 from mjformation.campaign.thesis_results import THESIS
 from mjformation.scenario.load import load_scenario
-from mjformation.sim.loop import run
+from mjformation.api import run
 
 ROWS = sorted(k for k in THESIS if k[2] == "CLF-CBF")
 

@@ -17,8 +17,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mjformation.campaign.grid import resolve_scenario
 from mjformation.campaign.spec import RunSpec
+from mjformation.campaign.tables import bar_charts, flatten, write_tables
 from mjformation.campaign.thesis_results import RANDOM_ROWS, THESIS, THESIS_TEXT_DRAWS
 
 TRAJECTORIES = ("straight", "wave", "shifting_wave")
@@ -27,7 +30,7 @@ ROWS = ("LQR", "CLF-CBF", "MPC h=1", "MPC h=10")
 
 # row -> (controller name, overrides) per preset
 _THESIS_ROWS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "LQR": ("lqr", ("lqr.thesis=true", "agents.initial.kind=random", "agents.initial.low=0",
+    "LQR": ("lqr_thesis", ("agents.initial.kind=random", "agents.initial.low=0",
                     "agents.initial.high=1", "agents.initial.random_velocities=true",
                     "agents.initial.allow_overlap=true")),
     "CLF-CBF": ("clf_cbf_thesis", ("agents.initial.kind=origin",)),
@@ -113,7 +116,6 @@ def aggregate_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (trajectory, obstacles, row): the mean over its seeds (``n_seeds``, with
     ``distance_std`` and ``energy_std``); time is the median; clearances the minimum;
     contacts the maximum; status ``ok`` only if every seed's run was."""
-    import numpy as np
 
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
@@ -182,8 +184,6 @@ THESIS_COLUMNS = ("trajectory", "obstacles", "row", "n_seeds", "status", "time_s
 
 
 def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list[Path]:
-    from mjformation.campaign.tables import bar_charts, flatten, write_tables
-
     rows = aggregate_seeds([flatten(r) for r in records])
     order = {(t, o, w): i for i, (t, o, w) in enumerate(
         (t, o, w) for t in TRAJECTORIES + ("helix_3d",) for o in OBSTACLE_SETS +

@@ -13,6 +13,7 @@ itself was lost (process killed, node lost); the runner records nothing for it, 
 from __future__ import annotations
 
 import os
+import socket
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -160,7 +161,6 @@ class RayExecutor(Executor):
 def _check_reachable(address: str, timeout: float = 5.0) -> None:
     """Fail fast with a clear error when a Ray address does not answer (ray.init would retry
     for minutes). ``auto`` and addresses without a port are left to Ray."""
-    import socket
 
     target = address.split("://", 1)[-1]
     if address == "auto" or ":" not in target:

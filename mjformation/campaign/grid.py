@@ -27,6 +27,7 @@ import yaml
 from mjformation.campaign.spec import RunSpec
 from mjformation.core.errors import ScenarioError
 from mjformation.core.paths import SCENES_DIR
+from mjformation.scenario.load import load_scenario
 
 CAMPAIGN_KEYS = ("name", "base", "seed", "controllers", "plants", "grid", "runs", "video",
                  "description")
@@ -143,8 +144,6 @@ def load_campaign(path: str | Path) -> tuple[dict[str, Any], list[RunSpec]]:
 
 def validate_specs(specs: Sequence[RunSpec]) -> None:
     """Load every spec's scenario with its overrides: bad input stops before any run."""
-    from mjformation.scenario.load import load_scenario
-
     for s in specs:
         ov = list(s.all_overrides())
         if s.controller:

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from mjformation.campaign.executors import make_executor
 from mjformation.campaign.spec import RunSpec
 from mjformation.campaign.store import ResultStore
@@ -65,8 +67,6 @@ def run_campaign(specs: Sequence[RunSpec], root: str | Path, executor: str = "lo
     result = CampaignResult(root, specs, [], skipped=len(done))
     bar = None
     if progress and todo:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(todo), desc=f"campaign ({executor})", unit="run",
                    dynamic_ncols=True)
     failed = 0

@@ -19,6 +19,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from mjformation.core.version import __version__
+
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -40,13 +42,11 @@ class RunSpec:
     @property
     def key(self) -> str:
         """Stable content hash (hex, 16 chars) of everything that determines the result."""
-        import mjformation
-
         text = Path(self.scenario).read_text() if Path(self.scenario).is_file() else self.scenario
         # the package version is in the key: --resume after an upgrade re-runs, never mixes
         payload = json.dumps({"scenario": text, "overrides": sorted(self.overrides),
                               "controller": self.controller, "plant": self.plant,
-                              "seed": self.seed, "version": mjformation.__version__},
+                              "seed": self.seed, "version": __version__},
                              sort_keys=True)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

@@ -16,18 +16,18 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import mujoco
+import numpy as np
+import osqp
+import scipy
+
+from mjformation.core.version import __version__
+
 
 def versions() -> dict[str, str]:
     """Versions of what determines a result (recorded with every run)."""
-    import mujoco
-    import numpy
-    import osqp
-    import scipy
-
-    import mjformation
-
-    return {"mjformation": mjformation.__version__, "mujoco": mujoco.__version__,
-            "numpy": numpy.__version__, "scipy": scipy.__version__,
+    return {"mjformation": __version__, "mujoco": mujoco.__version__,
+            "numpy": np.__version__, "scipy": scipy.__version__,
             "osqp": getattr(osqp, "__version__", "?"), "python": platform.python_version()}
 
 
@@ -76,8 +76,6 @@ class ResultStore:
 
 def _default(o: Any) -> Any:
     try:
-        import numpy as np
-
         if isinstance(o, np.ndarray):
             return o.tolist()
         if isinstance(o, (np.floating, np.integer, np.bool_)):

@@ -5,9 +5,13 @@ H-infinity index."""
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
 
 from mjformation.campaign.tables import flatten, lookup, write_tables
 
@@ -37,12 +41,6 @@ def write_sweep(records: list[dict[str, Any]], grid: dict[str, list[Any]], metri
 
 def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metric: str,
                out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
     keys = list(grid)
 
     def value(**coords):
@@ -56,7 +54,8 @@ def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metri
     if len(keys) == 2:
         a, b = keys
         Z = np.array([[value(**{a: va, b: vb}) for va in grid[a]] for vb in grid[b]])
-        fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+        fig = Figure(figsize=(10, 4))
+        ax, ax2 = fig.subplots(1, 2)
         im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis")
         ax.set_xticks(range(len(grid[a])), [str(v) for v in grid[a]])
         ax.set_yticks(range(len(grid[b])), [str(v) for v in grid[b]])
@@ -73,11 +72,10 @@ def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metri
         ax2.legend(fontsize=8)
         ax2.grid(alpha=0.3)
     else:
-        fig, ax2 = plt.subplots(figsize=(6, 4))
+        fig = Figure(figsize=(6, 4))
+        ax2 = fig.subplots()
         a = keys[0]
         others = keys[1:]
-        import itertools
-
         for combo in itertools.product(*(grid[k] for k in others)):
             fixed = dict(zip(others, combo))
             ys = [value(**{a: va}, **fixed) for va in grid[a]]
@@ -93,5 +91,4 @@ def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metri
         ax2.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return [path]

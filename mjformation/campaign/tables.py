@@ -12,6 +12,9 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from matplotlib.figure import Figure
+
 METRIC_COLUMNS = (
     ("time_s", lambda m: m["wall_time_s"]),
     ("formation_error_mean", lambda m: m["formation_error"]["mean"]),
@@ -103,18 +106,13 @@ def bar_charts(rows: Sequence[dict[str, Any]], out: Path, group: str, series: st
                metrics: Sequence[tuple[str, str]], prefix: str = "bars") -> list[Path]:
     """One PNG per metric: bars of ``metric`` per ``group`` value, one bar per ``series`` value
     (the thesis' Figures 4.13-4.16 are group = trajectory, series = controller)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
     groups = list(dict.fromkeys(str(r.get(group)) for r in rows))
     names = list(dict.fromkeys(str(r.get(series)) for r in rows))
     files = []
     width = 0.8 / max(len(names), 1)
     for metric, label in metrics:
-        fig, ax = plt.subplots(figsize=(7, 3.6))
+        fig = Figure(figsize=(7, 3.6))
+        ax = fig.subplots()
         for j, s in enumerate(names):
             vals = []
             for g in groups:
@@ -131,6 +129,5 @@ def bar_charts(rows: Sequence[dict[str, Any]], out: Path, group: str, series: st
         fig.tight_layout()
         path = out / f"{prefix}_{metric}.png"
         fig.savefig(path, dpi=110)
-        plt.close(fig)
         files.append(path)
     return files

@@ -7,10 +7,17 @@ what it needs inside and returns plain JSON-able data.
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 import traceback
 from pathlib import Path
 from typing import Any
+
+from mjformation.api import run
+from mjformation.campaign.spec import RunSpec
+from mjformation.campaign.store import versions
+from mjformation.core.errors import PhysicsError
+from mjformation.scenario.load import load_scenario
 
 # Metrics that measure the machine, not the run: left out of determinism comparisons.
 TIMING_KEYS = ("controller_time", "wall_time_s", "real_time_factor")
@@ -18,14 +25,7 @@ TIMING_KEYS = ("controller_time", "wall_time_s", "real_time_factor")
 
 def execute_spec(spec_dict: dict[str, Any], run_dir: str | None = None) -> dict[str, Any]:
     """Run one spec; return {key, spec, status ok|failed, metrics, error, ...}."""
-    import os
-
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from mjformation.campaign.spec import RunSpec
-    from mjformation.campaign.store import versions
-    from mjformation.core.errors import PhysicsError
-    from mjformation.scenario.load import load_scenario
-    from mjformation.sim.loop import run
 
     spec = RunSpec.from_dict(spec_dict)
     record: dict[str, Any] = {"key": spec.key, "spec": spec.to_dict(), "versions": versions(),
@@ -40,7 +40,7 @@ def execute_spec(spec_dict: dict[str, Any], run_dir: str | None = None) -> dict[
         sc = load_scenario(spec.scenario, overrides)
         out = Path(run_dir) / spec.key if (run_dir and spec.video) else None
         try:
-            result = run(sc, out_dir=out, video=spec.video, plots=spec.video)
+            result = run(sc, out=out, video=spec.video, plots=spec.video)
         except PhysicsError as exc:  # keep the partial run's metrics
             result = exc.result
         traj = result.trajectory

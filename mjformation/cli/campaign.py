@@ -6,8 +6,26 @@ import argparse
 import sys
 from pathlib import Path
 
+from mjformation.campaign.compare import (
+    OBSTACLE_SETS,
+    PRESETS,
+    ROWS,
+    TRAJECTORIES,
+    compare_specs,
+    write_compare,
+)
 from mjformation.campaign.executors import EXECUTORS
-from mjformation.campaign.sweep import DEFAULT_METRIC
+from mjformation.campaign.grid import (
+    grid_specs,
+    load_campaign,
+    parse_grid_args,
+    resolve_scenario,
+    validate_specs,
+)
+from mjformation.campaign.runner import run_campaign
+from mjformation.campaign.sweep import DEFAULT_METRIC, write_sweep
+from mjformation.campaign.tables import flatten, lookup, write_tables
+from mjformation.core.errors import ScenarioError
 
 
 def _executor_args(p: argparse.ArgumentParser) -> None:
@@ -22,8 +40,6 @@ def _executor_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_compare(sub) -> None:
-    from mjformation.campaign.compare import OBSTACLE_SETS, PRESETS, ROWS, TRAJECTORIES
-
     p = sub.add_parser("compare", help="the thesis comparison grid (LQR, CLF-CBF, MPC h=1/10)")
     p.add_argument("--preset", choices=PRESETS, default="thesis")
     p.add_argument("--out", help="results folder (default results/compare-<preset>)")
@@ -80,13 +96,7 @@ def _report(result, out: Path, files) -> int:
 
 
 def cmd_compare(args) -> int:
-    from mjformation.campaign.compare import compare_specs, write_compare
-    from mjformation.campaign.grid import validate_specs
-    from mjformation.campaign.runner import run_campaign
-
     if args.seeds < 1:
-        from mjformation.core.errors import ScenarioError
-
         raise ScenarioError("must be at least 1", "<cli>", "--seeds", args.seeds)
     specs = compare_specs(args.preset, args.trajectories, args.obstacles, args.rows, args.plant,
                           args.video, args.overrides, seeds=args.seeds)
@@ -102,15 +112,6 @@ def cmd_compare(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from mjformation.campaign.grid import (
-        grid_specs,
-        parse_grid_args,
-        resolve_scenario,
-        validate_specs,
-    )
-    from mjformation.campaign.runner import run_campaign
-    from mjformation.campaign.sweep import write_sweep
-
     grid = parse_grid_args(args.grid)
     scenario = resolve_scenario(args.file)
     specs = grid_specs(scenario, grid, [args.controller], [args.plant], args.overrides)
@@ -123,7 +124,6 @@ def cmd_sweep(args) -> int:
     if md.is_file():
         print(md.read_text())
     code = _report(result, out, files)
-    from mjformation.campaign.tables import lookup
 
     ok = [r for r in result.records if r.get("status") == "ok"]
     if ok and all(lookup(r.get("metrics"), args.metric) is None for r in ok):
@@ -134,10 +134,6 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_campaign(args) -> int:
-    from mjformation.campaign.grid import load_campaign
-    from mjformation.campaign.runner import run_campaign
-    from mjformation.campaign.tables import flatten, write_tables
-
     raw, specs = load_campaign(args.file)
     name = raw.get("name") or Path(args.file).stem
     out = Path(args.out or f"results/{name}")

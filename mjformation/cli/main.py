@@ -1,4 +1,4 @@
-"""Command line: ``mjformation run | check | list | compare | sweep | campaign``.
+"""Command line: ``mjformation run | check | list | describe | compare | sweep | campaign``.
 
 Bad input is a one-line message and exit code 2 (a traceback only with ``--debug``); a run
 that fails mid-way keeps its outputs, says what happened and exits 1 (130 on Ctrl-C).
@@ -7,13 +7,21 @@ that fails mid-way keeps its outputs, says what happened and exits 1 (130 on Ctr
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from mjformation.api import load_scenario, run
+from mjformation.cli import campaign as campaign_cli
+from mjformation.controllers import controller_names, describe_controller
+from mjformation.controllers.describe import describe_text
+from mjformation.controllers.registry import UnknownControllerError
 from mjformation.core.errors import MjformationError, PhysicsError, RenderError, ScenarioError
+from mjformation.render.gl import check_gl
+from mjformation.scenario.load import builtin_scenarios, read_yaml
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 1
@@ -28,7 +36,8 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="scenario file (or the name of a built-in scenario)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. --set sim.steps=50 (repeatable)")
-    p.add_argument("--controller", help="controller name (default: the scenario's)")
+    p.add_argument("--controller", help="controller name or module:Class / file.py:Class "
+                   "(default: the scenario's)")
     p.add_argument("--plant", choices=("mujoco", "linear"), help="plant (default: the "
                    "scenario's)")
 
@@ -53,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("list", help="built-in scenarios and controllers")
     _add_common(p)
 
+    p = sub.add_parser("describe", help="a controller's parameters: default, unit, meaning")
+    p.add_argument("controller", help="controller name or module:Class / file.py:Class")
+    _add_common(p)
+
     for extra in _EXTRA_COMMANDS:
         extra(sub)
     return parser
@@ -68,16 +81,10 @@ def _overrides(args) -> list[str]:
 
 
 def _load(args):
-    from mjformation.scenario.load import load_scenario
-
     return load_scenario(args.file, _overrides(args))
 
 
 def cmd_check(args) -> int:
-    import dataclasses
-
-    from mjformation.sim.loop import run
-
     sc = _load(args)
     # A dry set-up: controller reset (sampling bounds, Riccati, QP set-up), scene compile,
     # automaton supervisor; zero control steps. What run would reject, check rejects.
@@ -90,9 +97,6 @@ def cmd_check(args) -> int:
 
 
 def cmd_list(args) -> int:
-    from mjformation.controllers import CONTROLLERS, DESCRIPTIONS
-    from mjformation.scenario.load import builtin_scenarios, read_yaml
-
     print("scenarios (scenes/):")
     for path in builtin_scenarios():
         try:
@@ -101,8 +105,20 @@ def cmd_list(args) -> int:
             desc = ["(invalid)"]
         print(f"  {path.stem:<28} {desc[0] if desc else ''}")
     print("controllers:")
-    for name in CONTROLLERS:
-        print(f"  {name:<28} {DESCRIPTIONS.get(name, '')}")
+    for name in controller_names():
+        try:
+            desc = describe_controller(name)
+        except (UnknownControllerError, ImportError, TypeError, ValueError) as exc:
+            desc = f"(cannot be loaded: {exc})"
+        print(f"  {name:<28} {desc}")
+    return 0
+
+
+def cmd_describe(args) -> int:
+    try:
+        print(describe_text(args.controller))
+    except (UnknownControllerError, TypeError, ValueError) as exc:
+        raise ScenarioError(str(exc), "<cli>", "controller", args.controller)
     return 0
 
 
@@ -136,19 +152,15 @@ def summary_table(metrics: dict) -> str:
 
 
 def cmd_run(args) -> int:
-    from mjformation.sim.loop import run
-
     sc = _load(args)
     want_video = sc.render.enabled and not args.no_video
     if want_video:
-        from mjformation.render.gl import check_gl
-
         check_gl()  # a RenderError here stops before any work, with the fix
     out = Path(args.out) if args.out else Path("runs") / \
         f"{sc.name}-{args.controller or sc.controller}-{sc.sim.plant}"
     t0 = time.perf_counter()
     try:
-        result = run(sc, out_dir=out, video=want_video, progress=not args.quiet,
+        result = run(sc, out=out, video=want_video, progress=not args.quiet,
                      plots=not args.no_plots)
     except PhysicsError as exc:
         print(f"mjformation: physics error: {exc}; partial outputs kept in {out}/",
@@ -171,20 +183,10 @@ def cmd_run(args) -> int:
     return 0
 
 
-COMMANDS: dict[str, Callable] = {"run": cmd_run, "check": cmd_check, "list": cmd_list}
-# Sub-commands registered by other modules: (add_parser(sub) -> None); handlers in COMMANDS.
-_EXTRA_COMMANDS: list[Callable] = []
-
-
-def _register_extras() -> None:
-    if "compare" in COMMANDS:  # main() may run many times in one process (tests)
-        return
-    try:
-        from mjformation.cli import campaign as campaign_cli
-    except ImportError:
-        return
-    _EXTRA_COMMANDS.extend(campaign_cli.PARSERS)
-    COMMANDS.update(campaign_cli.COMMANDS)
+COMMANDS: dict[str, Callable] = {"run": cmd_run, "check": cmd_check, "list": cmd_list,
+                                 "describe": cmd_describe, **campaign_cli.COMMANDS}
+# Sub-commands defined in cli/campaign.py: (add_parser(sub) -> None)
+_EXTRA_COMMANDS: list[Callable] = list(campaign_cli.PARSERS)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -194,7 +196,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mjformation: error: environment: MUJOCO_GL = {os.environ['MUJOCO_GL']!r}: "
               "must be egl (default), osmesa or glfw", file=sys.stderr)
         return EXIT_BAD_INPUT
-    _register_extras()
     parser = build_parser()
     args = parser.parse_args(argv)
     debug = getattr(args, "debug", False)

@@ -14,7 +14,8 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
-from mjformation.core.types import ACCELERATION, AgentModel, Command, ControlSetup, Observation
+from mjformation.core.trajectory import Trajectory
+from mjformation.core.types import ACCELERATION, Command, ControlSetup, Observation
 
 
 class Controller(ABC):
@@ -42,17 +43,10 @@ class Controller(ABC):
     def validate_params(self) -> None:
         """Raise ``ValueError`` naming the field for an impossible parameter value."""
 
-    def linear_model(self, model: AgentModel) -> AgentModel:
-        """The model the *linear plant* should integrate for this controller.
-
-        The default is the controller's own model (exact). Thesis-faithful variants override
-        it to reproduce the thesis' plant (e.g. LQR's dt = 1 plant without the dt^2/2 term).
-        """
-        return model
-
-    def plant_velocity_noise(self) -> float | None:
-        """Velocity noise half-width this controller's thesis variant adds (None: scenario's)."""
-        return None
+    def run_metrics(self, trajectory: Trajectory) -> dict[str, Any]:
+        """Extra metrics this controller defines over a finished run (merged into
+        metrics.json; e.g. the H-infinity index). Default: none."""
+        return {}
 
     @abstractmethod
     def reset(self, setup: ControlSetup) -> None:

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from mjformation.controllers.base import Controller
-from mjformation.controllers.hinf_index import DISTURBANCES
+from mjformation.controllers.hinf_index import DISTURBANCES, hinf_metrics
 from mjformation.controllers.potentials import (
     CUTOFFS,
     ObstacleField,
@@ -53,6 +53,7 @@ from mjformation.controllers.potentials import (
     pair_gain_bound,
     phi,
 )
+from mjformation.core.errors import ScenarioError
 from mjformation.core.types import ANALYTIC, VELOCITY, Command, ControlSetup, Observation, SolveInfo
 from mjformation.core.validation import ParamError, check_positive
 from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_graph_spec, make_graph
@@ -239,8 +240,6 @@ class HinfController(Controller):
         self._last_obstacles: Any = None
 
     def _scenario_error(self, message: str, key: str, value: Any) -> None:
-        from mjformation.core.errors import ScenarioError
-
         raise ScenarioError(message, self._file or "<scenario>", key, value)
 
     def sampling_rate_bound(self) -> tuple[float | None, str]:
@@ -506,7 +505,6 @@ class HinfController(Controller):
     def run_metrics(self, trajectory: Any) -> dict[str, Any]:
         """The paper's metrics (``{"hinf": {...}, "hinf_index": ..., "rho_min": ...}``),
         merged into metrics.json by the loop; both readings of w in the index (13)."""
-        from mjformation.controllers.hinf_index import hinf_metrics
 
         stats = self.stats()
         if self.field is not None:

@@ -8,12 +8,8 @@ double integrator (A, B) at the control period:
 
 which minimises sum_k (x_k - r)' Q (x_k - r) + u_k' R u_k for a constant reference, the
 optimal cost from x0 being x0' P x0 (checked in the tests). Q = q I, R = r I. The command is
-clipped to |u| <= max_input (a saturated step says so in SolveInfo.message).
-
-The ``thesis`` option reproduces the thesis exactly: its plant A = [[1, 1], [0, 1]],
-B = [[0], [1]] per axis (the linear plant integrates that model), weights 1000 and 1, the
-thesis' per-step velocity reference (see docs/thesis.md on the time base), no feed-forward and
-no clipping.
+clipped to |u| <= max_input (a saturated step says so in SolveInfo.message). The thesis'
+own LQR is :class:`mjformation.controllers.thesis.lqr.LqrThesisController`.
 """
 
 from __future__ import annotations
@@ -32,24 +28,33 @@ from mjformation.core.types import (
     Observation,
     SolveInfo,
 )
-from mjformation.core.validation import check_positive
+from mjformation.core.validation import check_positive, param
 from mjformation.qp.riccati import dlqr
 
 _ANALYTIC = SolveInfo(status=ANALYTIC)  # shared, read-only: nothing to solve
 _SATURATED = SolveInfo(status=ANALYTIC, message="saturated")
-THESIS_A_AXIS = np.array([[1.0, 1.0], [0.0, 1.0]])
-THESIS_B_AXIS = np.array([[0.0], [1.0]])
 
 
 @dataclass(frozen=True)
 class LqrParams:
-    """q: state weight (Q = q I) [-]; r: input weight (R = r I) [-]; feedforward: add the
-    reference acceleration; thesis: reproduce the thesis' LQR (plant, weights, time base)."""
+    """The LQR's weights (Q = q I, R = r I) and feed-forward."""
 
-    q: float = 10.0
-    r: float = 1.0
-    feedforward: bool = True
-    thesis: bool = False
+    q: float = param(10.0, doc="state weight: Q = q I on [p; v]")
+    r: float = param(1.0, doc="input weight: R = r I")
+    feedforward: bool = param(True, doc="add the reference acceleration a_ff to the command")
+
+
+@dataclass(frozen=True)
+class LqrDesign:
+    """What reset designs the gain for: the model, Q = q I, R = r I, whether to add the
+    reference acceleration and clip to max_input, and the scale on the reference velocity."""
+
+    model: AgentModel
+    q: float
+    r: float
+    feedforward: bool
+    clip: bool
+    velocity_scale: float
 
 
 class LqrController(Controller):
@@ -61,27 +66,26 @@ class LqrController(Controller):
     def validate_params(self) -> None:
         check_positive(self.params, "q", "r")
 
-    def linear_model(self, model: AgentModel) -> AgentModel:
-        if self.params.thesis:
-            return model.with_axis_model(THESIS_A_AXIS, THESIS_B_AXIS)
-        return model
+    def design(self, setup: ControlSetup) -> LqrDesign:
+        """The controller's own model and parameters (a variant overrides this)."""
+        return LqrDesign(setup.model, self.params.q, self.params.r, self.params.feedforward,
+                         clip=True, velocity_scale=1.0)
 
     def reset(self, setup: ControlSetup) -> None:
-        model = self.linear_model(setup.model)
+        d = self.design(setup)
+        model = d.model
         self.model = model
-        q, r = (1000.0, 1.0) if self.params.thesis else (self.params.q, self.params.r)
         A, B = model.agent_matrices
-        self.K, self.P = dlqr(A, B, q * np.eye(A.shape[0]), r * np.eye(B.shape[1]))
+        self.K, self.P = dlqr(A, B, d.q * np.eye(A.shape[0]), d.r * np.eye(B.shape[1]))
         self.A, self.B = A, B
         self.dim = model.dim
         # u = -Kp (p - p_ref) - Kv (v - v_ref): the two halves of K on x = [p; v], transposed
         # once so a step is two small matrix products.
         self.Kp_T = np.ascontiguousarray(self.K[:, :model.dim].T)
         self.Kv_T = np.ascontiguousarray(self.K[:, model.dim:].T)
-        self.add_feedforward = self.params.feedforward and not self.params.thesis
-        self.clip = not self.params.thesis
-        # Thesis: the reference velocity is its per-step v (time-base mismatch reproduced).
-        self.velocity_scale = setup.time_unit if self.params.thesis else 1.0
+        self.add_feedforward = d.feedforward
+        self.clip = d.clip
+        self.velocity_scale = d.velocity_scale
 
     def closed_loop_spectral_radius(self) -> float:
         return float(np.max(np.abs(np.linalg.eigvals(self.A - self.B @ self.K))))

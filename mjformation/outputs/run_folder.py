@@ -16,9 +16,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
+from mjformation.core.errors import RenderError
 from mjformation.core.trajectory import Trajectory
+from mjformation.render.plots import plot_run
+from mjformation.render.video import VideoRecorder
+from mjformation.scene.builder import build_scene
 
 
 def hermite(traj: Trajectory, t: float) -> tuple[np.ndarray, int]:
@@ -55,11 +60,6 @@ def _jsonable(obj: Any) -> Any:
 def render_replay(traj: Trajectory, scenario, obstacles: Sequence, path: Path,
                   controller: str = "", supervisor=None) -> int:
     """Render ``traj`` to an MP4 at ``path``; returns the number of frames."""
-    import mujoco
-
-    from mjformation.render.video import VideoRecorder
-    from mjformation.scene.builder import build_scene
-
     rc = scenario.render
     scene = build_scene(scenario, obstacles, initial_positions=traj.positions[0],
                         extent=_extent(traj))
@@ -113,15 +113,11 @@ def write_outputs(result, scenario, obstacles: Sequence, out_dir: Path, video: b
     files.append(out_dir / "events.json")
     if plots and traj.steps > 0:
         try:
-            from mjformation.render.plots import plot_run
-
             files += plot_run(traj, obstacles, out_dir, title=f"{scenario.name} "
                               f"[{metrics['controller']}, {metrics['plant']}]")
         except Exception as exc:  # plots are a convenience; never lose the run for them
             metrics["plot_error"] = f"{type(exc).__name__}: {exc}"
     if video and traj.steps > 0:
-        from mjformation.core.errors import RenderError
-
         try:
             frames = render_replay(traj, scenario, obstacles, out_dir / "video.mp4",
                                    metrics["controller"], supervisor)

@@ -21,6 +21,8 @@ import os
 import subprocess
 import sys
 
+import mujoco
+
 from mjformation.core.errors import RenderError
 from mjformation.core.gl_env import DEFAULT_BACKEND, PLATFORM_OF, default_gl_env
 
@@ -87,8 +89,6 @@ def candidate_backends() -> list[str]:
 
 
 def _in_process_ok() -> tuple[bool, str]:
-    import mujoco  # noqa: PLC0415  (mujoco fixes its backend here; see module docstring)
-
     try:
         model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
         with mujoco.Renderer(model, 16, 16):

@@ -24,7 +24,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
+from scipy.spatial import ConvexHull
 
+from mjformation.geometry.sphere import Sphere
 from mjformation.metrics import distance_series, energy_series, formation_error_series
 from mjformation.scene.palette import agent_colors
 
@@ -54,8 +56,6 @@ def cumulative_distance(traj: Any) -> tuple[np.ndarray, np.ndarray]:
 
 def _hull_xy(points: np.ndarray) -> np.ndarray:
     """(K, 2) counter-clockwise convex hull of points (M, 2)."""
-    from scipy.spatial import ConvexHull  # noqa: PLC0415
-
     pts = np.asarray(points, float)
     if len(pts) < 3:
         return pts
@@ -109,7 +109,6 @@ def _draw_obstacle(ax: Any, obstacle: Any, offset: np.ndarray | None = None,
         if margin > 0:
             ax.add_patch(Circle(centre[:2], margin, **edge))
         return
-    from mjformation.geometry.sphere import Sphere  # noqa: PLC0415  (also PointObstacle)
 
     if obs.dim == 3 and isinstance(obs, Sphere):
         ax.add_patch(Circle(centre[:2], obs.radius, **face))

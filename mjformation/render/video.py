@@ -22,8 +22,11 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+import imageio_ffmpeg
+import mediapy
 import mujoco
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from mjformation.core.config import CAMERAS, RenderConfig
 from mjformation.render.gl import active_backend, render_error
@@ -40,9 +43,6 @@ FOLLOW_SMOOTHING = 0.15  # per-frame blend of the follow camera's distance towar
 
 def _ensure_ffmpeg() -> None:
     """Point mediapy at imageio-ffmpeg's bundled binary (no system ffmpeg needed)."""
-    import imageio_ffmpeg  # noqa: PLC0415
-    import mediapy  # noqa: PLC0415
-
     mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
 
 
@@ -176,8 +176,6 @@ class VideoRecorder:
 
     def _caption(self, frame: np.ndarray, caption: str) -> None:
         """Burn ``caption`` (lines split on newlines) into the top-left corner of frame."""
-        from PIL import Image, ImageDraw, ImageFont  # noqa: PLC0415
-
         if self._font is None:
             size = max(12, self.cfg.height // 32)
             try:
@@ -199,7 +197,15 @@ class VideoRecorder:
 
     def capture(self, data: mujoco.MjData, slots: np.ndarray, centre: np.ndarray,
                 caption: str = "", links: Sequence[tuple[int, int]] = ()) -> np.ndarray:
-        """Render one frame and append it to the video; returns it, (height, width, 3) uint8.
+        """Render one frame (:meth:`draw`) and append it to the video; returns it."""
+        frame = self.draw(data, slots, centre, caption, links)
+        self._write(frame)
+        self.frame_times.append(float(data.time))
+        return frame
+
+    def draw(self, data: mujoco.MjData, slots: np.ndarray, centre: np.ndarray,
+             caption: str = "", links: Sequence[tuple[int, int]] = ()) -> np.ndarray:
+        """Render one frame without recording it; returns it, (height, width, 3) uint8.
 
         Args:
             data: the simulation state. Only ``data.mocap_pos`` of the slot markers is written;
@@ -229,16 +235,12 @@ class VideoRecorder:
         frame = self._renderer.render()
         if caption:
             self._caption(frame, caption)
-        self._write(frame)
-        self.frame_times.append(float(data.time))
         self.last_frame = frame
         return frame
 
     # --------------------------------------------------------------------------- encoding
     def _write(self, frame: np.ndarray) -> None:
         if self._writer is None:
-            import mediapy  # noqa: PLC0415
-
             _ensure_ffmpeg()
             self._tmp_dir = tempfile.mkdtemp(prefix="mjformation_video_")
             preset = "medium" if self.scene.quality == "pretty" else "veryfast"

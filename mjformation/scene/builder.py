@@ -45,6 +45,7 @@ from dm_control import mjcf
 
 from mjformation.core.config import QUALITIES, Scenario
 from mjformation.core.errors import ScenarioError
+from mjformation.geometry import mjcf_geom_spec
 from mjformation.scene.palette import agent_colors
 
 AXES = ("x", "y", "z")
@@ -118,8 +119,6 @@ class Scene:
 
 
 def _default_geom_spec(obstacle: Any) -> GeomSpec | Sequence[GeomSpec] | None:
-    from mjformation.geometry import mjcf_geom_spec  # noqa: PLC0415  (sibling package)
-
     return mjcf_geom_spec(obstacle)
 
 
