@@ -6,9 +6,9 @@ STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test test-slow test-all bench lint venv clean
+.PHONY: demo test test-slow test-all bench lint docs digests venv clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev,ray]'
@@ -21,7 +21,7 @@ demo: $(STAMP)
 	cp runs/demo/video.mp4 videos/demo.mp4
 	@echo "video: videos/demo.mp4   metrics: runs/demo/metrics.json"
 
-test: $(STAMP)
+test: lint
 	$(PY) -m pytest -q -m "not slow" -n 2
 
 test-slow: $(STAMP)
@@ -35,7 +35,15 @@ bench: $(STAMP)
 	for f in bench/bench_*.py; do echo "== $$f"; $(PY) $$f || exit 1; done
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check mjformation tests bench
+	$(VENV)/bin/ruff check mjformation tests bench setup.py
+
+# regenerate docs/scenario.md's controller-parameter tables from the Params dataclasses
+docs: $(STAMP)
+	$(PY) -m mjformation.controllers.describe docs/scenario.md
+
+# behaviour check for refactors: every trajectory array against the recorded digests
+digests: $(STAMP)
+	$(PY) bench/trajectory_digests.py --check tests/data/trajectory_digests.json
 
 clean:
 	rm -rf runs .pytest_cache

@@ -319,14 +319,6 @@ def charge_field(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float,
     return x * c.sum(1)[:, None] - c @ pts
 
 
-def charge_potential(x: np.ndarray, pts: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
-    """sum_k q_k / |x_i - p_k| over the charges within delta of x_i: (N,)."""
-    if len(pts) == 0 or len(x) == 0:
-        return np.zeros(len(x))
-    r2 = _sq_dist(x, pts)
-    return np.where(r2 < delta * delta, q[None, :] / np.sqrt(r2), 0.0).sum(1)
-
-
 # ----------------------------------------------------------------------------- obstacle field
 @dataclass(frozen=True)
 class SurfaceCharges:

@@ -54,22 +54,10 @@ class AgentModel:
     mass: float = 1.0
 
     @property
-    def state_dim(self) -> int:
-        """Per-agent state size: 2d (double integrator) or d (single integrator)."""
-        return self.A_axis.shape[0] * self.dim
-
-    @property
     def agent_matrices(self) -> tuple[np.ndarray, np.ndarray]:
         """(A_i (n, n), B_i (n, d)) for one agent with x_i = [p; v]: kron(A_axis, I_d)."""
         eye = np.eye(self.dim)
         return np.kron(self.A_axis, eye), np.kron(self.B_axis, eye)
-
-    @property
-    def stacked_matrices(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A (N n, N n), B (N n, N d)) for the stacked system, block diagonal."""
-        a, b = self.agent_matrices
-        eye = np.eye(self.n_agents)
-        return np.kron(eye, a), np.kron(eye, b)
 
     def with_axis_model(self, A_axis: np.ndarray, B_axis: np.ndarray) -> AgentModel:
         return dataclasses.replace(self, A_axis=np.asarray(A_axis, float),

@@ -137,11 +137,6 @@ class ConvexMesh(Shape):
         return quad.samples(quad.polygon_rule(self.hull_vertices, self._area / n))
 
     @property
-    def facet_planes(self) -> tuple[np.ndarray, np.ndarray]:
-        """(normals (F, d), offsets (F,)): the hull is {x : normals @ x <= offsets}."""
-        return self._normals, self._offsets
-
-    @property
     def area(self) -> float:
         """Exact hull surface area (3-D) or hull perimeter (2-D)."""
         return self._area
