@@ -12,18 +12,16 @@ import pytest
 from mjformation.core.config import FormationConfig
 from mjformation.core.errors import ScenarioError
 from mjformation.core.types import RefSample
-from mjformation.formation.automaton import (
-    Supervisor,
-    across,
-    build_supervisor,
-    check_obstacle_names,
-    free_gap,
-    parse_automaton,
-    shape_links,
-    smoothstep5,
-)
+from mjformation.formation.automaton import shape_links
+from mjformation.formation.guards import across, free_gap
+from mjformation.formation.reference import make_reference
 from mjformation.formation.shapes import offsets
+from mjformation.formation.supervisor import Supervisor, smoothstep5
 from mjformation.geometry import Sphere, trench_walls
+from mjformation.scenario.automaton import build_supervisor, check_obstacle_names, parse_automaton
+from mjformation.scenario.initial import initial_state
+from mjformation.scenario.load import load_scenario
+from mjformation.scenario.obstacles import obstacles_from_configs
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 SQUARE = offsets(FormationConfig(shape="square", spacing=1.0), 4, 2)
@@ -135,15 +133,11 @@ def test_guard_obstacle_names_are_checked_against_the_scene():
 
 
 def test_loader_validates_the_automaton_section():
-    from mjformation.scenario.load import load_scenario
-
     with pytest.raises(ScenarioError) as exc:
         load_scenario(SCENES / "hinf_example3.yaml",
                       ["automaton.edges.1.from=square", "automaton.edges.1.label=transform 1"])
     assert exc.value.key == "automaton.edges.1.label"
     sc = load_scenario(SCENES / "hinf_fig1.yaml")
-    from mjformation.scenario.obstacles import obstacles_from_configs
-
     sup = build_supervisor(sc, obstacles_from_configs(sc.obstacles, 2), 0.004)
     assert sup.mode == "scattered"
 
@@ -360,11 +354,6 @@ def test_shape_links():
 def test_fig1_fires_all_six_events_in_order():
     """The showcase scene on the kinematic loop: form, transform 1, split, unite,
     transform 2, dismiss."""
-    from mjformation.formation.reference import make_reference
-    from mjformation.scenario.initial import initial_state
-    from mjformation.scenario.load import load_scenario
-    from mjformation.scenario.obstacles import obstacles_from_configs
-
     sc = load_scenario(SCENES / "hinf_fig1.yaml")
     obstacles = obstacles_from_configs(sc.obstacles, 2)
     sup = build_supervisor(sc, obstacles, 0.1)

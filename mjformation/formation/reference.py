@@ -23,6 +23,13 @@ import numpy as np
 
 from mjformation.core.errors import ScenarioError
 from mjformation.core.types import RefSample
+from mjformation.core.validation import (
+    as_bool,
+    as_integer,
+    as_mapping,
+    as_number,
+    as_vector,
+)
 from mjformation.formation.shapes import nearest_assignment, offsets
 
 # Per kind: allowed params and their defaults. Vectors default to the scene dimension.
@@ -191,67 +198,39 @@ def slot_shift_function(kind: str, p: Mapping[str, Any]) -> Callable[[np.ndarray
 
 def defaulted_params(kind: str, raw: Mapping[str, Any], dim: int, file: str | None = None,
                      key: str = "reference") -> dict[str, Any]:
-    """The reference params with defaults filled in; unknown keys are a ScenarioError."""
+    """The params of reference ``kind`` with the defaults of :data:`REFERENCE_PARAMS` filled
+    in, each checked (ScenarioError at ``key.<param>``); vectors have d = dim components."""
     if kind not in REFERENCE_PARAMS:
-        raise ScenarioError(f"unknown reference kind; choose one of {sorted(REFERENCE_PARAMS)}",
+        raise ScenarioError(f"unknown reference kind; choose one of {', '.join(REFERENCE_PARAMS)}",
                             file, f"{key}.kind", kind)
-    allowed = REFERENCE_PARAMS[kind]
-    out = dict(allowed)
-    for k, v in raw.items():
-        if k not in allowed:
-            raise ScenarioError(f"unknown key for reference kind {kind!r}; allowed: "
-                                f"{sorted(allowed)}", file, f"{key}.{k}", v)
-        out[k] = v
+    out = {**REFERENCE_PARAMS[kind], **as_mapping(raw, tuple(REFERENCE_PARAMS[kind]), file, key)}
     if kind == "waypoints":
         pts = out["points"]
-        try:
-            arr = np.asarray(pts, float)
-        except (TypeError, ValueError):
-            raise ScenarioError("waypoints need a list of points", file, f"{key}.points", pts)
-        if arr.ndim != 2 or arr.shape[0] < 2 or arr.shape[1] != dim:
+        if not isinstance(pts, (list, tuple)) or len(pts) < 2:
             raise ScenarioError(f"waypoints need at least 2 points of dimension {dim}", file,
                                 f"{key}.points", pts)
-        if not np.all(np.isfinite(arr)):
-            raise ScenarioError("waypoints must be finite", file, f"{key}.points", pts)
-    def number(k: str, positive: bool = False, integer: bool = False) -> None:
-        v = out[k]
-        if isinstance(v, str):
-            try:
-                v = out[k] = float(v)  # YAML 1.1 reads 1e-3 as a string
-            except ValueError:
-                pass
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise ScenarioError("must be a finite number", file, f"{key}.{k}", v)
-        if positive and v <= 0:
-            raise ScenarioError("must be positive", file, f"{key}.{k}", v)
-        if integer and float(v) != int(v):
-            raise ScenarioError("must be a whole number", file, f"{key}.{k}", v)
-
-    for k in ("length", "block"):
-        if k in out:
-            number(k, positive=True, integer=True)
-    for k in ("period", "half_period", "speed", "radius"):
-        if k in out:
-            number(k, positive=True)
-    for k in ("forward", "amplitude", "pitch"):
-        if k in out:
-            number(k)
-    for k in ("start", "velocity", "position"):
-        v = out.get(k)
-        if v is None:
+        for m, pt in enumerate(pts):
+            as_vector(pt, dim, file, f"{key}.points.{m}")
+    for k, low, strict in (("length", 1, False), ("block", 1, False), ("period", 0, True),
+                           ("half_period", 0, True), ("speed", 0, True), ("radius", 0, True),
+                           ("forward", None, False), ("amplitude", None, False),
+                           ("pitch", None, False)):
+        if k not in out:
             continue
-        if not isinstance(v, (list, tuple)) or len(v) != dim or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
-                for x in v):
-            raise ScenarioError(f"must be a list of {dim} finite numbers", file, f"{key}.{k}",
-                                v)
+        v = as_integer(out[k], file, f"{key}.{k}", low=low) if k in ("length", "block") else \
+            as_number(out[k], file, f"{key}.{k}", low=low, strict=strict)
+        if isinstance(out[k], str):  # YAML 1.1 reads 1e-3 as a string
+            out[k] = v
+    for k in ("start", "velocity", "position"):
+        if out.get(k) is not None:
+            as_vector(out[k], dim, file, f"{key}.{k}")
     if "amplitudes" in out:
         a = out["amplitudes"]
-        if not isinstance(a, (list, tuple)) or not a or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
-                for x in a):
-            raise ScenarioError("must be a non-empty list of finite numbers", file,
+        if not isinstance(a, (list, tuple)) or not a:
+            raise ScenarioError("must be a non-empty list of numbers", file,
                                 f"{key}.amplitudes", a)
+        for m, x in enumerate(a):
+            as_number(x, file, f"{key}.amplitudes.{m}")
     if "shift_blocks" in out:
         b = out["shift_blocks"]
         ok = isinstance(b, (list, tuple)) and all(
@@ -261,8 +240,8 @@ def defaulted_params(kind: str, raw: Mapping[str, Any], dim: int, file: str | No
         if not ok:
             raise ScenarioError("must be a list of [first_step, last_step, shift] integer "
                                 "triples", file, f"{key}.shift_blocks", b)
-    if "loop" in out and not isinstance(out["loop"], bool):
-        raise ScenarioError("must be true or false", file, f"{key}.loop", out["loop"])
+    if "loop" in out:
+        as_bool(out["loop"], file, f"{key}.loop")
     return out
 
 
@@ -289,11 +268,6 @@ class Reference:
         self.perm = np.arange(self.n) if perm is None else np.asarray(perm, int)
         self._table_dt: float | None = None
         self._table: list[RefSample] = []
-
-    def agent_offsets(self, tau: float) -> np.ndarray:
-        """(N, d) offset of the slot each agent holds at reference time tau."""
-        shift = int(self.shift(np.array([tau]))[0])
-        return self.slot_offsets[self.perm[(np.arange(self.n) + shift) % self.n]]
 
     def sample_many(self, times: np.ndarray) -> list[RefSample]:
         """RefSamples at the times (K,) [s], computed vectorised."""

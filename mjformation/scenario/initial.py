@@ -10,6 +10,9 @@ import numpy as np
 
 from mjformation.core.config import Scenario
 from mjformation.core.errors import ScenarioError
+from mjformation.formation.reference import make_reference
+from mjformation.geometry import signed_distances
+from mjformation.scenario.obstacles import obstacles_from_configs
 
 _MAX_DRAWS = 10_000
 
@@ -41,8 +44,6 @@ def initial_state(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
         pos[:, 0] += ini.radius * np.cos(ang)
         pos[:, 1] += ini.radius * np.sin(ang)
     elif ini.kind == "slots":
-        from mjformation.formation.reference import make_reference
-
         pos = make_reference(scenario).sample(0.0).positions + centre
     elif ini.kind == "random":
         rng = np.random.default_rng([scenario.sim.seed, 1])
@@ -64,9 +65,6 @@ def initial_state(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
 def check_initial_state(scenario: Scenario) -> None:
     """ScenarioError if agents start overlapping each other or inside an obstacle."""
-    from mjformation.geometry import signed_distances
-    from mjformation.scenario.obstacles import obstacles_from_configs
-
     ag = scenario.agents
     file = scenario.source
     if ag.initial.kind == "origin" and scenario.sim.plant != "linear" and ag.count > 1:
