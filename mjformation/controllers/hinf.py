@@ -55,7 +55,7 @@ from mjformation.controllers.potentials import (
 )
 from mjformation.core.errors import ScenarioError
 from mjformation.core.types import ANALYTIC, VELOCITY, Command, ControlSetup, Observation, SolveInfo
-from mjformation.core.validation import ParamError, check_positive
+from mjformation.core.validation import ParamError, check_positive, param
 from mjformation.formation.graphs import CouplingGraph, GraphSpecError, check_graph_spec, make_graph
 
 DRIFTS = ("reference", "paper", "none")
@@ -64,59 +64,84 @@ _ANALYTIC_INFO = SolveInfo(status=ANALYTIC)  # frozen: one instance serves every
 
 @dataclass(frozen=True)
 class HinfParams:
-    """Parameters of the H-infinity formation controller (units in brackets).
+    """Parameters of the H-infinity formation controller: the potentials phi of eq. (6), the
+    coupling graph J(t), the drift, the obstacle charges and the index weights of (13). Each
+    field's unit and meaning is in its metadata (``mjformation describe hinf``)."""
 
-    S_a, L_a, S_r, L_r: eq. (6) strengths [units^2/s] and ranges [units] (paper: 8.1, 0.31,
-    0.69, 0.3); S_t [units^2/s], xi [1/(units^2 s)], s [1/units^2]: the optional third
-    term S_t (xi t + s) exp(-(xi t + s)|e|^2) (off: S_t = 0);
-    formation_pairs: ``all`` (eq. 7: every j != i) or ``coupling`` (only linked pairs of J);
-    coupling: the J(t) graph spec (see :mod:`mjformation.formation.graphs`), e.g.
-    ``{kind: switching, graphs: [ring, complete], period: 5}``;
-    drift: ``reference`` | ``paper`` | ``none``; tracking_gain k [1/s]; feedforward: ``slot``
-    or ``centre`` velocity; drift_matrix (d, d) [1/s], drift_amplitude (d,) [units/s],
-    drift_frequency (d,) [rad/s], drift_phase (d,) [rad] (empty: the paper's);
-    rho [units^3/s]: obstacle charge; delta [units]: sensing range; cutoff: how the
-    obstacle force ends at delta, ``hard`` (eq. 24 as printed: a jump) or ``smooth`` (tapered
-    to zero with zero slope, attribute (iii); :mod:`potentials`); C: weight of w [-];
-    obstacle_model: ``auto`` | ``point`` | ``surface``; boundary_points: quadrature points per
-    bulky obstacle; inflate: feel bulky obstacles from the agent's surface grown by their margin
-    (kernel distance |x - beta| - (radius + margin)), so bodies, not centres, keep off them;
-    dismissed: ``follow`` | ``stop``; check_sampling: refuse a control period for which the
-    sampled loop is unstable; index_initial_weight alpha [s], index_disturbance_weight beta
-    [s^2]: the denominator weights of the H-infinity index (13); index_disturbance: which
-    signal is w in (13), ``exogenous`` (the obstacles' unit-charge field without the cut-off,
-    rho and delta being the reaction) or ``applied`` (w as applied); see
-    :mod:`mjformation.controllers.hinf_index`.
-    """
-
-    S_a: float = 8.1
-    L_a: float = 0.31
-    S_r: float = 0.69
-    L_r: float = 0.3
-    S_t: float = 0.0
-    xi: float = 0.0
-    s: float = 1.0
-    formation_pairs: str = "all"
-    coupling: Any = "none"
-    drift: str = "reference"
-    tracking_gain: float = 1.0
-    feedforward: str = "slot"
-    drift_matrix: tuple[tuple[float, ...], ...] = ()
-    drift_amplitude: tuple[float, ...] = ()
-    drift_frequency: tuple[float, ...] = ()
-    drift_phase: tuple[float, ...] = ()
-    rho: float = 0.5
-    delta: float = 3.0
-    cutoff: str = "hard"
-    C: float = 1.0
-    obstacle_model: str = "auto"
-    boundary_points: int = 1000
-    inflate: bool = True
-    dismissed: str = "follow"
-    check_sampling: bool = True
-    index_initial_weight: float = 1.0
-    index_disturbance_weight: float = 1.0
-    index_disturbance: str = "exogenous"
+    S_a: float = param(8.1, unit="units^2/s", doc="attraction strength of eq. (6) (paper: 8.1)")
+    L_a: float = param(0.31, unit="units", doc="attraction range of eq. (6) (paper: 0.31)")
+    S_r: float = param(0.69, unit="units^2/s", doc="repulsion strength of eq. (6) (paper: 0.69)")
+    L_r: float = param(0.3, unit="units", doc="repulsion range of eq. (6) (paper: 0.3)")
+    S_t: float = param(
+        0.0, unit="units^2/s",
+        doc=(
+            "strength of the optional third term S_t (xi t + s) exp(-(xi t + s)|e|^2); 0 "
+            "turns it off"))
+    xi: float = param(0.0, unit="1/(units^2 s)", doc="time growth xi of the third term")
+    s: float = param(1.0, unit="1/units^2", doc="offset s of the third term")
+    formation_pairs: str = param(
+        "all",
+        doc="`all` (eq. 7: every j != i) or `coupling` (only the linked pairs of J(t))")
+    coupling: Any = param(
+        "none",
+        doc=(
+            "the coupling graph J(t), e.g. {kind: switching, graphs: [ring, complete], "
+            "period: 5}; `none` for none"))
+    drift: str = param(
+        "reference",
+        doc=(
+            "the drift f(x, t): `reference` (follow the formation reference), `paper` (the "
+            "paper's drift) or `none`"))
+    tracking_gain: float = param(
+        1.0, unit="1/s",
+        doc="gain k on the slot error in the reference drift")
+    feedforward: str = param(
+        "slot",
+        doc="velocity fed forward in the reference drift: `slot` or `centre`")
+    drift_matrix: tuple[tuple[float, ...], ...] = param(
+        (), unit="1/s",
+        doc="(d, d) linear part of the paper drift (empty: the paper's)")
+    drift_amplitude: tuple[float, ...] = param(
+        (), unit="units/s",
+        doc="(d,) amplitude of the paper drift's periodic part (empty: the paper's)")
+    drift_frequency: tuple[float, ...] = param(
+        (), unit="rad/s",
+        doc="(d,) frequency of the paper drift's periodic part (empty: the paper's)")
+    drift_phase: tuple[float, ...] = param(
+        (), unit="rad",
+        doc="(d,) phase of the paper drift's periodic part (empty: the paper's)")
+    rho: float = param(0.5, unit="units^3/s", doc="obstacle charge rho of the Newtonian repulsion")
+    delta: float = param(
+        3.0, unit="units",
+        doc="sensing range delta: obstacles farther away exert no force")
+    cutoff: str = param(
+        "hard",
+        doc=(
+            "how the obstacle force ends at delta: `hard` (eq. 24 as printed, a jump) or "
+            "`smooth` (tapered to zero with zero slope)"))
+    C: float = param(1.0, doc="weight C of the disturbance w")
+    obstacle_model: str = param(
+        "auto",
+        doc="`auto`, `point` (centre charges) or `surface` (surface integrals over the boundary)")
+    boundary_points: int = param(1000, doc="quadrature points per bulky obstacle boundary")
+    inflate: bool = param(
+        True,
+        doc=(
+            "feel bulky obstacles from the agent's surface grown by their margin (kernel "
+            "distance |x - beta| - (radius + margin))"))
+    dismissed: str = param("follow", doc="what dismissed agents do: `follow` the drift or `stop`")
+    check_sampling: bool = param(
+        True,
+        doc="refuse a control period for which the sampled loop is unstable")
+    index_initial_weight: float = param(
+        1.0, unit="s",
+        doc="weight alpha of the initial-error term in the H-infinity index (13)")
+    index_disturbance_weight: float = param(
+        1.0, unit="s^2",
+        doc="weight beta of the disturbance term in the H-infinity index (13)")
+    index_disturbance: str = param(
+        "exogenous",
+        doc="which signal is w in (13): `exogenous` (unit-charge field, no cut-off) or `applied`")
 
     @property
     def phi_params(self) -> PhiParams:

@@ -32,7 +32,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from mjformation.controllers.base import Controller
-from mjformation.controllers.clf_cbf import QpMatrices, braking_input
 from mjformation.core.types import (
     ACCELERATION,
     FALLBACK,
@@ -44,7 +43,9 @@ from mjformation.core.types import (
     Observation,
     SolveInfo,
 )
-from mjformation.core.validation import ParamError, check_positive
+from mjformation.core.validation import ParamError, check_positive, param
+from mjformation.qp.braking import braking_input
+from mjformation.qp.matrices import QpMatrices
 from mjformation.qp.osqp import OsqpQp, csc_with_map, osqp_settings
 
 INF = np.inf
@@ -61,16 +62,19 @@ def thesis_circles(obstacles: Sequence, dim: int) -> tuple[np.ndarray, np.ndarra
 
 @dataclass(frozen=True)
 class ClfCbfThesisParams:
-    """Parameters of ``clf_cbf_thesis``: margin [units] added to every circle radius (the
-    thesis: 1); relax_weight: w's weight in the cost (the thesis: 0.1); eps: OSQP tolerance
-    (tight, because the thesis used an interior-point solver); time_base: ``thesis`` (the per-step
-    v as the velocity reference: its mismatch) or ``consistent`` (the true velocity; the one
-    change used to answer the plateau question in docs/thesis.md)."""
+    """Parameters of ``clf_cbf_thesis`` (units and meanings in the field metadata; the
+    plateau question that ``time_base`` answers is in docs/thesis.md)."""
 
-    margin: float = 1.0
-    relax_weight: float = 0.1
-    eps: float = 1e-6
-    time_base: str = "thesis"
+    margin: float = param(1.0, unit="units", doc="added to every circle radius (the thesis: 1)")
+    relax_weight: float = param(
+        0.1,
+        doc="weight of the relaxation w in the cost (the thesis: 0.1)")
+    eps: float = param(
+        1e-6,
+        doc="OSQP tolerance (tight: the thesis used an interior-point solver)")
+    time_base: str = param(
+        "thesis",
+        doc="`thesis` (per-step v as the velocity reference) or `consistent` (the true velocity)")
 
 
 # The thesis' rows are quadratic in the state (e'Ae, p'Ac p - (r+1)^2: magnitudes ~1e2-1e3 at a

@@ -61,7 +61,7 @@ Failures (never handled in the thesis): an untrusted hard answer (infeasible or 
 is re-solved with the rows softened by an L1 slack sigma per (agent, step) shared by that
 agent's rows at that step, cost + 1000 sum sigma + sum sigma^2 (``relaxed`` when a slack
 exceeds 1e-4), then the braking fallback u = clip(-v / dt).
-Noise: ``plant_velocity_noise()`` is the thesis' 0.05 (U(-0.05, 0.05) on every velocity after
+Noise: ``thesis_velocity_noise()`` is the thesis' 0.05 (U(-0.05, 0.05) on every velocity after
 each step) before :meth:`reset` and in the constrained case, and 0.0 once reset has found the
 pre-run collision-free (the thesis' no-obstacle numbers are its noise-free pre-run).
 Circles: ``.center`` and ``.radius`` (or ``bounding_radius``), as in :mod:`clf_cbf_thesis`.
@@ -75,8 +75,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mjformation.controllers.base import Controller
-from mjformation.controllers.clf_cbf import braking_input
 from mjformation.controllers.thesis.clf_cbf import thesis_circles
+from mjformation.controllers.thesis.plant import ThesisPlant
 from mjformation.core.types import (
     ACCELERATION,
     FALLBACK,
@@ -88,7 +88,8 @@ from mjformation.core.types import (
     Observation,
     SolveInfo,
 )
-from mjformation.core.validation import ParamError, check_integer, check_positive
+from mjformation.core.validation import ParamError, check_integer, check_positive, param
+from mjformation.qp.braking import braking_input
 from mjformation.qp.dense_dual import QP_SOLVED, QP_UNVERIFIED, solve_dense_qp
 
 THESIS_NOISE = 0.05  # [units/s] half-width of the thesis MPC's velocity disturbance
@@ -281,25 +282,28 @@ class CondensedProblem:
 # ---------------------------------------------------------------------- controller
 @dataclass(frozen=True)
 class MpcThesisParams:
-    """Parameters of ``mpc_thesis``: horizon h (the thesis: 1 or 10); margin [units] added to
-    the circle radii (1); state_weight (10) and input_weight (1, pre-run only); preplan_offset
-    (1: the code, 0: the spec's wording); eps: the KKT tolerance an answer of the exact
-    active-set solver must meet to be trusted (primal [row units], dual and stationarity
-    relative); velocity_noise [units/s]: the plant disturbance it reports;
-    time_base: ``thesis`` (per-step v as the velocity reference) or ``consistent`` (the true
-    velocity; used to answer the plateau question in docs/thesis.md)."""
+    """Parameters of ``mpc_thesis`` (units and meanings in the field metadata; the
+    plateau question that ``time_base`` answers is in docs/thesis.md)."""
 
-    horizon: int = 10
-    margin: float = 1.0
-    state_weight: float = 10.0
-    input_weight: float = 1.0
-    preplan_offset: int = 1
-    eps: float = 1e-6
-    velocity_noise: float = THESIS_NOISE
-    time_base: str = "thesis"
+    horizon: int = param(10, doc="prediction horizon h (the thesis: 1 or 10)")
+    margin: float = param(1.0, unit="units", doc="added to the circle radii (the thesis: 1)")
+    state_weight: float = param(10.0, doc="weight on the slot error (the thesis: 10)")
+    input_weight: float = param(
+        1.0,
+        doc="weight on the input, in the pre-run only (the thesis: 1)")
+    preplan_offset: int = param(1, doc="1: the thesis code's pre-plan step, 0: its text's wording")
+    eps: float = param(
+        1e-6,
+        doc="KKT tolerance an exact active-set answer must meet to be trusted")
+    velocity_noise: float = param(
+        THESIS_NOISE, unit="units/s",
+        doc="half-width of the plant's velocity disturbance it reports")
+    time_base: str = param(
+        "thesis",
+        doc="`thesis` (per-step v as the velocity reference) or `consistent` (the true velocity)")
 
 
-class MpcThesisController(Controller):
+class MpcThesisController(ThesisPlant, Controller):
     """The thesis' MPC with Algorithm 2.1 (see the module docstring)."""
 
     name = "mpc_thesis"
@@ -318,7 +322,7 @@ class MpcThesisController(Controller):
             raise ParamError("preplan_offset", "must be 0 or 1")
         self.constrained: bool | None = None  # decided by the pre-run
 
-    def plant_velocity_noise(self) -> float | None:
+    def thesis_velocity_noise(self) -> float | None:
         if self.constrained is False:
             return 0.0
         return self.params.velocity_noise
@@ -344,11 +348,11 @@ class MpcThesisController(Controller):
         self.warm: dict[str, np.ndarray | None] = {"free": None, "hard": None, "soft": None}
         self.pre_positions: np.ndarray | None = None
         self.constrained = None
-        if setup.scenario is not None:
-            from mjformation.scenario.initial import initial_state
-
-            p0, v0 = initial_state(setup.scenario)
-            self._prerun(np.asarray(p0, float), np.asarray(v0, float))
+        if setup.initial_positions is not None:
+            v0 = setup.initial_velocities
+            self._prerun(np.asarray(setup.initial_positions, float),
+                         np.zeros_like(setup.initial_positions) if v0 is None
+                         else np.asarray(v0, float))
 
     def _window(self, k: int) -> np.ndarray:
         """References at steps k+1..k+h, stacked (2h, N d) (k <= n_steps - 1)."""
