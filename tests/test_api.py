@@ -4,7 +4,9 @@ controllers from outside the package work by name, module path and file path."""
 from __future__ import annotations
 
 import re
+import sys
 import textwrap
+import types
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,7 +59,9 @@ def test_every_api_doc_example_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     blocks = _python_blocks(DOCS / "api.md")
     assert len(blocks) >= 5
-    namespace: dict = {"__name__": "docs_api"}
+    module = types.ModuleType("docs_api")  # dataclasses look their module up in sys.modules
+    monkeypatch.setitem(sys.modules, "docs_api", module)
+    namespace = module.__dict__
     for i, block in enumerate(blocks):
         try:
             exec(compile(block, f"docs/api.md block {i + 1}", "exec"), namespace)

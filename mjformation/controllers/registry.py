@@ -53,6 +53,7 @@ DESCRIPTIONS: dict[str, str] = {
 }
 
 _registered: dict[str, type[Controller]] = {}
+_from_paths: set[str] = set()  # names registered by a module:Class / file.py:Class spec
 
 
 class UnknownControllerError(KeyError):
@@ -77,7 +78,7 @@ def register_controller(cls: type[Controller] | None = None, *, name: str | None
         if key in BUILTIN:
             raise ValueError(f"controller name {key!r} is a built-in controller's")
         old = _registered.get(key)
-        if old is not None and old is not c:
+        if old is not None and old is not c and key not in _from_paths:
             raise ValueError(f"controller name {key!r} is already registered by "
                              f"{old.__module__}.{old.__qualname__}")
         _registered[key] = c
@@ -158,8 +159,16 @@ def controller_class(spec: str) -> type[Controller]:
     if spec in _registered:
         return _registered[spec]
     if is_class_path(spec):
+        # a path names its class explicitly: it replaces what an earlier path registered
+        # under the same name (the same file loaded from another folder, or edited)
         cls = _import_target(spec)
-        register_controller(cls)
+        key = _check_class(cls, None)
+        if key not in _registered or key in _from_paths:
+            _registered.pop(key, None)
+            register_controller(cls)
+            _from_paths.add(key)
+        elif _registered[key] is not cls:
+            register_controller(cls)  # raises: the name belongs to a registered class
         return cls
     ep = _entry_points().get(spec)
     if ep is not None:

@@ -20,7 +20,8 @@ from typing import Any
 
 import yaml
 
-from mjformation.controllers import controller_class, controller_names
+from mjformation.controllers import controller_class, controller_name, controller_names
+from mjformation.controllers.registry import is_class_path
 from mjformation.core import config as S
 from mjformation.core.errors import ScenarioError
 from mjformation.core.paths import SCENES_DIR, asset_path
@@ -268,14 +269,29 @@ def _controller(raw: Any, file: str) -> tuple[str, dict[str, Any]]:
     else:
         raise ScenarioError("must be a controller name or a mapping with a name", file,
                             "controller", raw)
+    if is_class_path(name):
+        name = _resolve_file_spec(name, file)
     if name not in controller_names():
         try:
-            controller_class(name)  # a module:Class path, or an entry point
-        except KeyError:
-            raise ScenarioError(f"unknown controller; available: "
-                                f"{', '.join(controller_names())} (or module:Class)", file,
-                                "controller", name) from None
+            controller_class(name)  # a module:Class path, or an entry point: registers it
+        except KeyError as exc:
+            raise ScenarioError(f"{exc}", file, "controller", name) from None
+        except Exception as exc:  # the user's module failed to import
+            raise ScenarioError(f"cannot load the controller: {type(exc).__name__}: {exc}",
+                                file, "controller", name) from None
     return name, inline
+
+
+def _resolve_file_spec(spec: str, file: str) -> str:
+    """``file.py:Class`` with a relative file: the scenario file's folder first, then the
+    current directory; made absolute so campaign workers find it too."""
+    module, _, cls = spec.rpartition(":")
+    if not module.endswith(".py") or Path(module).is_absolute():
+        return spec
+    for base in (Path(file).resolve().parent, Path.cwd()):
+        if (base / module).is_file():
+            return f"{(base / module).resolve()}:{cls}"
+    return spec
 
 
 def validate_controller_params(name: str, params: Mapping[str, Any], file: str,
@@ -319,6 +335,7 @@ def load_scenario_dict(raw: Mapping[str, Any], source: str = "<dict>",
     source = raw.pop("__source__", source)
     raw = apply_overrides(raw, overrides, source)
     file = source
+    controller, inline = _controller(raw.get("controller"), file)  # registers a module:Class
     names = controller_names()
     for k in raw:
         if k not in TOP_LEVEL and k not in names:
@@ -332,7 +349,6 @@ def load_scenario_dict(raw: Mapping[str, Any], source: str = "<dict>",
     reference = _reference(raw.get("reference"), file, dim)
     obstacles = _obstacles(raw.get("obstacles"), file, dim)
     render = _render(raw.get("render"), file)
-    controller, inline = _controller(raw.get("controller"), file)
     params: dict[str, dict[str, Any]] = {}
     for cname in names:
         if cname in raw:
@@ -341,7 +357,8 @@ def load_scenario_dict(raw: Mapping[str, Any], source: str = "<dict>",
                                     raw[cname])
             params[cname] = dict(raw[cname])
     if inline:
-        params[controller] = {**params.get(controller, {}), **inline}
+        own = controller_name(controller)
+        params[own] = {**params.get(own, {}), **inline}
     for cname, p in params.items():
         validate_controller_params(cname, p, file)
     automaton = raw.get("automaton")
