@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from mjformation.api import run
 from mjformation.controllers import make_controller
 from mjformation.controllers.barriers import ObstacleTable, PairPattern, nearest_slots
 from mjformation.controllers.clf_cbf import (
@@ -22,7 +23,6 @@ from mjformation.core.validation import ParamError
 from mjformation.geometry import Box, Sphere
 from mjformation.qp.osqp import OsqpQp, PatternRows, csc_with_map, osqp_settings, row_violation
 from mjformation.scenario.load import load_scenario_dict
-from mjformation.sim.loop import run
 
 
 def model(n=3, d=2, dt=0.1, umax=8.0, vmax=3.0, radius=0.25) -> AgentModel:

@@ -12,14 +12,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from mjformation.api import run
 from mjformation.controllers import make_controller
-from mjformation.controllers.barriers import (
-    Braking,
-    ObstacleTable,
-    braking_lookahead,
-    ray_braking,
-    segment_closest,
-)
+from mjformation.controllers.barriers import ObstacleTable, segment_closest
 from mjformation.controllers.mpc import (
     CondensedMpcProblem,
     Linearisation,
@@ -33,11 +28,11 @@ from mjformation.core.dynamics import double_integrator_axis
 from mjformation.core.types import ControlSetup, Observation
 from mjformation.core.validation import ParamError
 from mjformation.geometry import Box, Sphere, signed_distances
+from mjformation.qp.braking import Braking
 from mjformation.qp.osqp import OsqpQp, osqp_settings
 from mjformation.qp.riccati import dlqr
 from mjformation.scenario.load import load_scenario
 from mjformation.scenario.obstacles import obstacles_from_configs
-from mjformation.sim.loop import run
 from tests.test_clf_cbf import boxed_in, exact_next, model, ref_sample, thesis_scene
 
 FORMS = ("sparse", "condensed")
@@ -396,14 +391,16 @@ def test_braking_lookahead_nests_the_segment(dt, a, vmax, damping):
     """One braking step maps [p, p + tau v] into itself (so every later position of the
     braking trajectory stays in it), tau is the smallest such value, |u| <= a, |v| shrinks."""
     A, B = double_integrator_axis(dt, damping)
-    tau = float(braking_lookahead(A, B, a, vmax))
-    assert np.isclose(tau, Braking(A, B, a).lookahead(np.array(vmax)))
+    brake = Braking(A, B, a)
+    tau = float(brake.lookahead(np.array(vmax)))
+    w = max(vmax, a * B[1, 0] / A[1, 1])  # the closed form at max(V, w1)
+    assert np.isclose(tau, (A[0, 1] * w - B[0, 0] * a) / ((1.0 - A[1, 1]) * w + B[1, 0] * a))
     if damping == 0.0:
         assert np.isclose(tau, max(vmax, a * dt) / a - dt / 2)
     rng = np.random.default_rng(0)
     v = rng.uniform(-vmax, vmax, size=(500, 3))
     v[:4] = [[vmax, 0, 0], [vmax, -vmax, vmax], [1e-9, 0, 0], [0, 0, 0]]
-    u, c1, c2 = ray_braking(A, B, a, v)
+    u, c1, c2 = brake.brake(v)
     assert np.all(np.abs(u) <= a + 1e-12)
     assert np.all(c2 >= -1e-12) and np.all(c2 <= 1.0)
     assert np.all(c1 >= -1e-12) and np.all(c1 + tau * c2 <= tau + 1e-12)
@@ -420,12 +417,12 @@ def test_braking_lookahead_nests_the_segment(dt, a, vmax, damping):
         sq = s + tau * np.einsum("md,md->m", vel, w) / np.maximum(
             np.einsum("md,md->m", w, w), 1e-300)  # ... and so is its look-ahead point
         assert np.all(sq >= -1e-9) and np.all(sq <= tau + 1e-9)
-        uu, _, _ = ray_braking(A, B, a, vel)
+        uu, _, _ = brake.brake(vel)
         pos, vel = pos + A[0, 1] * vel + B[0, 0] * uu, A[1, 1] * vel + B[1, 0] * uu
     assert np.abs(vel).max() < 1e-6
     # minimal: at the worst speed a smaller tau lets the look-ahead point leave the segment
     wv = np.array([[max(vmax, a * B[1, 0] / A[1, 1]), 0.0, 0.0]])
-    _, c1w, c2w = ray_braking(A, B, a, wv)
+    _, c1w, c2w = brake.brake(wv)
     assert c1w[0] + (tau - 1e-3) * c2w[0] > tau - 1e-3
 
 
@@ -544,7 +541,7 @@ def test_thesis_mpc_h1_straight_reproduces_the_table():
     # explicit whatever order the loop asks the controller for its noise.
     ctrl = MpcThesisController({"horizon": 1, "velocity_noise": 0.0})
     res = run(thesis_scene("straight"), controller=ctrl, plant="linear")
-    assert ctrl.constrained is False and ctrl.plant_velocity_noise() == 0.0
+    assert ctrl.constrained is False and ctrl.thesis_velocity_noise() == 0.0
     assert res.metrics["distance"] == pytest.approx(132.60, abs=0.01)
     assert res.metrics["energy"] == pytest.approx(13.03, abs=0.01)
 
@@ -562,7 +559,7 @@ def test_thesis_algorithm_2_1_planes():
     ctrl = MpcThesisController({"horizon": 10})
     res = run(sc, controller=ctrl, plant="linear", )
     assert ctrl.constrained is True  # the pre-run crosses the circle
-    assert ctrl.plant_velocity_noise() == 0.05
+    assert ctrl.thesis_velocity_noise() == 0.05
     # the planes are tangent to the inflated circle, facing the pre-run position
     n, b, act = ctrl.thesis_rows(20)
     pre = ctrl.pre_positions

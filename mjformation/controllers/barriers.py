@@ -1,4 +1,4 @@
-"""Geometry for the QP controllers' safety rows: half-spaces, slots, pair planes, braking.
+"""Geometry for the QP controllers' safety rows: half-spaces, slots, pair planes.
 
 Obstacles are used only through the :class:`~mjformation.geometry.base.Obstacle` interface,
 so every shape works. For an agent of radius r at p and an obstacle with margin m_o, the
@@ -24,9 +24,8 @@ Batched path (the controllers'): :meth:`ObstacleTable.halfspaces` and
 keep each point's K nearest by barrier value; :func:`nearest_slots` (broad phase by bounding
 radius, one ``halfspace`` call per obstacle) is the simple reference the batched path is tested
 against. :func:`segment_closest`
-gives the closest points of two segments (the MPC's terminal pair planes); :func:`ray_braking`,
-:func:`braking_lookahead` and :class:`Braking` are the MPC's braking terminal set
-(docs/controllers-qp.md).
+gives the closest points of two segments (the MPC's terminal pair planes); the braking law
+and the MPC's braking terminal set are in :mod:`mjformation.qp.braking`.
 
 Agent pairs: the separating plane between p_i and p_j at linearisation points (p_bar_i,
 p_bar_j) has the unit normal n_ij = (p_bar_i - p_bar_j) / |p_bar_i - p_bar_j|; since
@@ -176,70 +175,6 @@ def segment_closest(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarr
     t = np.where(pa, t, f / e_s)  # a is a point: nearest point of b to it
     t = np.where(pe, np.minimum(np.maximum(t, 0.0), 1.0), 0.0)
     return s, t
-
-
-class Braking:
-    """:func:`ray_braking` and :func:`braking_lookahead` with the model's constants unpacked
-    once (the hot path calls them every step)."""
-
-    def __init__(self, A_axis: np.ndarray, B_axis: np.ndarray, max_input: float):
-        (_, self.a01), (_, self.a11) = np.asarray(A_axis, float).tolist()
-        self.b0, self.b1 = np.asarray(B_axis, float)[:, 0].tolist()
-        self.a = float(max_input)
-        self.w1 = self.a * self.b1 / self.a11  # fastest speed stopped in one step
-        self.beta_max = self.a11 / self.b1
-        # lookahead's constant terms (the same float products, computed once)
-        self._la_num = self.b0 * self.a
-        self._la_den = (1.0 - self.a11, self.b1 * self.a)
-
-    def brake(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(u, c1, c2) of :func:`ray_braking` for velocities v (..., d)."""
-        w = np.maximum.reduce(np.abs(v), axis=-1)
-        beta = np.minimum(self.a / np.maximum(w, 1e-300), self.beta_max)
-        return -beta[..., None] * v, self.a01 - self.b0 * beta, self.a11 - self.b1 * beta
-
-    def lookahead(self, speed_bound: np.ndarray) -> np.ndarray:
-        """tau [s] of :func:`braking_lookahead` for speed bounds V (...,)."""
-        w = np.maximum(speed_bound, self.w1)
-        c, e = self._la_den
-        num = self.a01 * w
-        num -= self._la_num
-        w *= c  # (w: a fresh array) the denominator in place
-        w += e
-        num /= w
-        return num
-
-
-def ray_braking(A_axis: np.ndarray, B_axis: np.ndarray, max_input: float, v: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Proportional braking u = -beta v (..., d), beta = min(a / |v|_inf, a11 / b1): the
-    velocity shrinks along its own direction, so the agent stays on the ray p + s v, stopping
-    in one step when it can (|v|_inf <= a b1 / a11) and braking at full input |u|_inf = a
-    otherwise. Returns (u, c1, c2) with the per-agent (...,) factors p+ = p + c1 v,
-    v+ = c2 v (for a00 = 1, a10 = 0: the double integrator, damped or not)."""
-    (_, a01), (_, a11) = A_axis
-    b0, b1 = B_axis[:, 0]
-    w = np.max(np.abs(v), axis=-1)
-    beta = np.minimum(max_input / np.maximum(w, 1e-300), a11 / b1)
-    return -beta[..., None] * v, a01 - b0 * beta, a11 - b1 * beta
-
-
-def braking_lookahead(A_axis: np.ndarray, B_axis: np.ndarray, max_input: float,
-                      speed_bound: np.ndarray | float) -> np.ndarray:
-    """tau [s] with which {p, p + tau v} inside a convex set keeps every later position of the
-    :func:`ray_braking` trajectory inside it, for |v|_inf <= speed_bound V.
-
-    One braking step maps the look-ahead point q = p + tau v to q+ = p + (c1 + tau c2) v, so
-    the segments are nested, [p+, q+] in [p, q], iff c1 + tau c2 <= tau, i.e.
-    tau >= c1 / (1 - c2) = (a01 w - b0 a) / ((1 - a11) w + b1 a) at speed w > w1 = a b1 / a11
-    (full braking), and tau >= a01 - b0 a11 / b1 for w <= w1 (one-step stop). The bound is
-    non-decreasing in w, so tau = that expression at max(V, w1). Double integrator:
-    tau = max(V, a dt) / a - dt / 2 (e.g. dt 0.5, a 10, V 5: 0.25 = the one-step stop).
-    """
-    (_, a01), (_, a11) = A_axis
-    b0, b1 = B_axis[:, 0]
-    w = np.maximum(np.asarray(speed_bound, float), max_input * b1 / a11)
-    return (a01 * w - b0 * max_input) / ((1.0 - a11) * w + b1 * max_input)
 
 
 def nearest_slots(points: np.ndarray, table: ObstacleTable, k_slots: int, range_: float

@@ -35,12 +35,13 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
+from mjformation.controllers.barriers import ObstacleTable
 from mjformation.controllers.base import Controller
-from mjformation.controllers.clf_cbf import braking_input
-from mjformation.controllers.mpc import MpcCostParams, ReferencePreview
-from mjformation.core.errors import SolverError
+from mjformation.controllers.mpc.params import MpcCostParams
+from mjformation.controllers.preview import ReferencePreview
 from mjformation.core.types import (
     ACCELERATION,
     FALLBACK,
@@ -50,7 +51,9 @@ from mjformation.core.types import (
     Observation,
     SolveInfo,
 )
-from mjformation.core.validation import check_integer, check_positive
+from mjformation.core.validation import check_integer, check_positive, param
+from mjformation.geometry import Box, Capsule, Cylinder, Sphere
+from mjformation.qp.braking import braking_input
 from mjformation.qp.riccati import dlqr
 
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -58,25 +61,21 @@ ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 @dataclass(frozen=True)
 class MpcNlpParams(MpcCostParams):
-    """Parameters of ``mpc_nlp``: the MPC problem of ``mpc`` (:class:`MpcCostParams`); tol:
-    IPOPT tolerance; max_iter: IPOPT iterations per step; accept_violation [units^2]: largest
-    constraint violation of a trusted solution."""
+    """Parameters of ``mpc_nlp``: the MPC problem of ``mpc`` (:class:`MpcCostParams`) and
+    IPOPT's settings."""
 
-    tol: float = 1e-7
-    max_iter: int = 300
-    accept_violation: float = 1e-5
+    tol: float = param(1e-7, doc="IPOPT's convergence tolerance.")
+    max_iter: int = param(300, unit="iterations", doc="IPOPT's iteration cap per step.")
+    accept_violation: float = param(1e-5, unit="units^2", doc="Largest constraint violation "
+                                    "of a trusted solution (the rows are squared distances).")
 
 
 def _has_expression(ob: Any) -> bool:
-    from mjformation.geometry import Box, Capsule, Cylinder, Sphere
-
     return isinstance(ob, (Sphere, Box, Cylinder, Capsule))
 
 
 def _obstacle_expr(ca: Any, ob: Any, p: Any, c: Any, inflate: float) -> tuple[Any, float]:
     """(g, lower bound) with g(p) >= lower  <=>  sd(p) >= inflate, for a centre c (SX)."""
-    from mjformation.geometry import Box, Capsule, Cylinder, Sphere
-
     d = ob.dim
     if isinstance(ob, Sphere) or (isinstance(ob, Cylinder) and d == 2):
         diff = p - c
@@ -119,10 +118,6 @@ class MpcNlpController(Controller):
 
     # ------------------------------------------------------------------ build
     def reset(self, setup: ControlSetup) -> None:
-        try:
-            import casadi as ca
-        except ImportError as exc:  # pragma: no cover - casadi is a dependency
-            raise SolverError("mpc_nlp needs casadi") from exc
         self.ca = ca
         self.model = m = setup.model
         self.dt = m.dt
@@ -237,8 +232,6 @@ class MpcNlpController(Controller):
         self.plan: tuple[np.ndarray, np.ndarray] | None = None
         self.plan_step = -10
         if nm:
-            from mjformation.controllers.barriers import ObstacleTable
-
             self.mesh_table = ObstacleTable.build([self.obstacles[o] for o in
                                                    self.mesh_obstacles], d, m.radius,
                                                   prm.backoff)
