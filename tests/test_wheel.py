@@ -86,3 +86,36 @@ def test_installed_wheel_python_api_matches_the_cli(installed, tmp_path):
                     "cli_run"], cwd=tmp_path, env=_env(), check=True, capture_output=True)
     cli = json.loads((tmp_path / "cli_run" / "metrics.json").read_text())["energy"]
     assert float(api) == cli
+
+
+def test_an_installed_package_publishes_a_controller_by_entry_point(installed, tmp_path):
+    """A package outside mjformation names its controller in the entry-point group; it then
+    appears in ``mjformation list`` and runs by plain name from YAML and ``--controller``."""
+    pkg = tmp_path / "extpkg"
+    (pkg / "mjf_ext").mkdir(parents=True)
+    (pkg / "mjf_ext" / "__init__.py").write_text(
+        "import numpy as np\nfrom dataclasses import dataclass\nimport mjformation as mjf\n\n\n"
+        "@dataclass(frozen=True)\nclass P:\n    gain: float = mjf.param(2.0, doc='gain')\n\n\n"
+        "class Hold(mjf.Controller):\n    \"\"\"Brakes every agent to a stop.\"\"\"\n"
+        "    name = 'hold'\n    Params = P\n\n    def reset(self, setup):\n        pass\n\n"
+        "    def __call__(self, obs):\n"
+        "        return mjf.Command(u=-self.params.gain * obs.velocities, kind='acceleration')\n")
+    (pkg / "pyproject.toml").write_text(
+        '[build-system]\nrequires = ["setuptools>=68"]\nbuild-backend = "setuptools.build_meta"\n'
+        '[project]\nname = "mjf-ext"\nversion = "0.0.1"\n'
+        '[project.entry-points."mjformation.controllers"]\nhold = "mjf_ext:Hold"\n')
+    py = installed / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--no-index", str(pkg)], check=True, cwd=tmp_path, env=_env())
+    exe = str(installed / "bin" / "mjformation")
+    listing = subprocess.run([exe, "list"], cwd=tmp_path, env=_env(), check=True,
+                             capture_output=True, text=True).stdout
+    assert "hold" in listing and "Brakes every agent" in listing
+    (tmp_path / "hold.yaml").write_text("sim: {steps: 5}\ncontroller: hold\nhold: {gain: 3}\n")
+    for args in (["run", "hold.yaml"], ["run", "wave_none", "--controller", "hold"]):
+        proc = subprocess.run([exe, *args, "--no-video", "--no-plots", "--quiet", "--out",
+                               f"out_{len(args)}"], cwd=tmp_path, env=_env(),
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        metrics = json.loads((tmp_path / f"out_{len(args)}" / "metrics.json").read_text())
+        assert metrics["controller"] == "hold"
