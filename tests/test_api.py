@@ -69,6 +69,12 @@ def test_every_api_doc_example_runs(tmp_path, monkeypatch):
             raise AssertionError(f"docs/api.md python block {i + 1} failed: {exc!r}") from exc
 
 
+def test_the_readme_python_example_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (block,) = _python_blocks(ROOT / "README.md")
+    exec(compile(block, "README.md", "exec"), {"__name__": "readme"})
+
+
 def _short(name="wave_many", steps=30, **extra):
     return mjf.load_scenario(name, overrides={"sim.steps": steps, **extra})
 

@@ -116,7 +116,7 @@ class RayExecutor(Executor):
                  address: str | None = None):
         super().__init__(run_dir)
         try:
-            import ray
+            import ray  # optional dependency (the ray extra): imported only when used
         except ImportError:
             raise MjformationError("the ray executor needs the optional Ray extra: "
                                    "pip install 'mjformation[ray]'") from None
