@@ -31,18 +31,11 @@ ARRAYS = ("t", "positions", "velocities", "ref_positions", "ref_velocities", "ce
 
 
 def _api():
-    """(load_scenario, run, builtin scene paths, thesis compare specs): the public API."""
+    """(load_scenario, run, built-in scene paths, compare specs): the public API."""
+    import mjformation as m
     from mjformation.campaign.compare import compare_specs
 
-    try:
-        import mjformation as m
-
-        return m.load_scenario, m.run, m.builtin_scenarios(), _specs(compare_specs)
-    except AttributeError:  # before the layering (the recording run)
-        from mjformation.scenario.load import builtin_scenarios, load_scenario
-        from mjformation.sim.loop import run
-
-        return load_scenario, run, builtin_scenarios(), _specs(compare_specs)
+    return m.load_scenario, m.run, m.builtin_scenarios(), _specs(compare_specs)
 
 
 def _specs(compare_specs):
