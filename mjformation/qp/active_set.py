@@ -21,11 +21,11 @@ one, since holding both makes the KKT matrix singular. The answer is accepted on
 stationarity residual H W + g_W - C_W' lam (and g_mu - C_mu' lam) below 1e-7 of its largest
 term; the caller's trust rule then reads the returned violation.
 
-Why compiled: the guess is the previous step's active set, which answers 199 of 200 steps of
-the wave_many closed loop (CLF-CBF, MPC h = 1), mostly in one pass; in numpy that pass is
-~40 small-array calls (~50 us for 5 agents), here one call (~4 us; ~5 us with the Python
-wrapper). The algorithm is the one the numpy passes of :meth:`MpcProblem.refine` (sparse
-MPC, states eliminated per channel) run. A's COO entries may repeat (they sum).
+Compiled because a pass is a few dozen small-array operations, which in numpy cost far more
+in call overhead than in arithmetic (timings in docs/controllers-qp.md). The numpy twin,
+:class:`~mjformation.qp.active_set_numpy.EliminatedActiveSetQp`, runs the same passes on a QP
+whose states are eliminated per channel (the sparse MPC), with the same ``solve`` interface
+and :class:`ActiveSetResult`. A's COO entries may repeat (they sum).
 """
 
 from __future__ import annotations

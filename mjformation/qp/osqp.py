@@ -16,9 +16,9 @@ Trust rule (``QpSolution.trusted``): status ``solved`` or ``solved inaccurate``,
 answer, and the independent violation max(l - A z, A z - u, 0) recomputed here from the
 matrices <= ``accept_violation`` (1e-4, a tenth of the controllers' safety back-off); every
 other status (infeasible, max iterations, time limit, non-convex, unsolved) is not trusted.
-The check is made for ``solved`` too because OSQP 1.1.3 was seen to report ``solved`` for a
-warm-started solve that stopped at ``max_iter`` with a primal residual of 0.09 (MPC h = 1,
-wave_many, iteration cap 150); it costs one ``bincount``. ``infeasible`` flags a
+The check is made for ``solved`` too (OSQP can report ``solved`` for a warm-started solve
+that stopped at ``max_iter``; docs/controllers-qp.md); it costs one ``bincount``.
+``infeasible`` flags a
 primal-infeasibility certificate, which drives the controllers' relaxation ladders.
 
 Two-phase solve (``coarse_eps``, used by the default controllers): QPs whose active rows have
@@ -29,18 +29,18 @@ active set); its answer is kept when polishing succeeded and the violation recom
 <= ``polish_violation``; otherwise (after the refinement below, if any) phase 2 continues from
 that iterate to the tight tolerance with the ordinary trust rule and without polishing.
 Phase 2 first resets rho to its initial value when phase 1's adaptation moved it by more than
-``rho_reset_factor``: measured on the MPC h = 1 QPs of wave_many, a rho adapted to the coarse
-pass made 2 % of the phase-2 solves run into the 4000-iteration cap (from a fresh rho they
-take < 300). One dummy variable with an active equality row is appended internally in this
-mode (invisible to callers): OSQP prints a line to stdout whenever it polishes a problem
-without active rows, and the dummy row keeps the active set non-empty.
+``rho_reset_factor`` (a rho adapted to the coarse pass can stall phase 2). One dummy
+variable with an active equality row is appended internally in this mode (invisible to
+callers): OSQP prints a line to stdout whenever it polishes a problem without active rows,
+and the dummy row keeps the active set non-empty.
 
 Refinement (``refine``, given by the MPC): when phase 1 reached the coarse tolerance but
 OSQP's polishing failed (its active-set guess, read off the ADMM iterate, held a row that is
 only nearly active or missed one), a caller-supplied exact active-set solver gets the phase-1
-iterate and returns a KKT point or nothing (``MpcProblem.refine`` in :mod:`mpc`); it is kept
-under the same rule as a polished answer (recomputed violation <= ``polish_violation``),
-reported as ``solved (refined)``; else phase 2 runs as before.
+iterate and returns a KKT point or nothing (``MpcProblem.refine``,
+:mod:`~mjformation.controllers.mpc`); it is kept under the same rule as a polished answer
+(recomputed violation <= ``polish_violation``), reported as ``solved (refined)``; else
+phase 2 runs as before.
 
 Settings (``osqp_settings``): eps_abs = eps_rel = 1e-5 (the controllers add a 1e-3 back-off to
 their safety rows, far above the resulting residual), polishing off unless two-phase,
@@ -49,7 +49,7 @@ a few tens), verbose off; the controllers pass their own (see their ``Params``).
 
 Speed: the pybind extension object (``OSQP._solver``) is called directly for update/solve and
 the phase switches use prebuilt settings objects, skipping the Python wrapper's per-call
-bookkeeping (about 12 us per step, half of a small QP's whole solve); the row check A z uses
+bookkeeping; the row check A z uses
 the CSC pattern's own row/column arrays (one ``bincount``) rather than a scipy product.
 """
 
@@ -65,6 +65,7 @@ import osqp
 import scipy.sparse as sp
 
 from mjformation.core.errors import SolverError
+from mjformation.core.validation import param
 
 try:  # optional interior-point backup for QPs where ADMM stalls (see OsqpQp)
     import clarabel as _clarabel
@@ -93,6 +94,25 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 }
 
 
+def solver_param(name: str, default: Any = None) -> Any:
+    """The documented dataclass field of an OSQP knob the QP controllers' ``Params`` share
+    (one definition of its unit and meaning, and of its default unless ``default`` is given):
+    ``eps``, ``max_iter``, ``max_iter_alone``, ``backup_solver`` or ``static_scaling``."""
+    value, unit, doc = _SOLVER_PARAMS[name]
+    return param(value if default is None else default, unit=unit, doc=doc)
+
+
+_SOLVER_PARAMS: dict[str, tuple[Any, str, str]] = {
+    "eps": (1e-5, "", "OSQP's eps_abs = eps_rel."),
+    "max_iter": (4000, "iterations", "OSQP's cap per phase when the interior-point backup is "
+                 "available."),
+    "max_iter_alone": (4000, "iterations", "OSQP's cap per phase without the backup "
+                       "(backup_solver off or Clarabel not installed)."),
+    "backup_solver": (True, "", "Solve a stalled QP once with Clarabel (if installed)."),
+    "static_scaling": (False, "", "Equilibrate once instead of at every matrix update."),
+}
+
+
 def osqp_settings(**overrides: Any) -> dict[str, Any]:
     """The default OSQP settings (see the module docstring) with ``overrides``."""
     out = dict(DEFAULT_SETTINGS)
@@ -108,7 +128,7 @@ def row_violation(A: sp.spmatrix, z: np.ndarray, l: np.ndarray, u: np.ndarray) -
     return float(max(0.0, np.max(l - az), np.max(az - u)))
 
 
-@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~3 us per solve
+@dataclass(slots=True)  # not frozen: a frozen __init__ is slower (made every solve)
 class QpSolution:
     """x (n,), y (m,) primal/dual (copies); status: OSQP's word; status_val: its code;
     iterations (both phases); solve_time [s] (wall time of the solve calls); trusted (see
@@ -149,8 +169,8 @@ class OsqpQp:
         (<= accept_violation); its solution also becomes OSQP's next warm start;
         static_scaling: equilibrate once, here, from the set-up values (modified Ruiz on the
         KKT matrix, 15 passes, plus a cost scale) and run OSQP with ``scaling = 0``: OSQP
-        otherwise repeats its equilibration at every matrix update, which is half of an
-        update's cost (MPC h = 10: 225 vs 98 us); each step then costs four elementwise
+        otherwise repeats its equilibration at every matrix update (a large part of an
+        update's cost); each step then costs four elementwise
         products. Termination is judged on the scaled problem; the trust rule's violation
         check is in the original units; refine: ``refine(x, y, q, l, u) -> (x, y, first, ..) |
         None``, an
@@ -371,7 +391,7 @@ class OsqpQp:
         if self.coarse_eps is not None:
             # coarse ADMM + polish (an exact KKT solve on the guessed active set), then the
             # next, finer tolerance from the same iterate. With a refinement, OSQP's
-            # polishing (0.1 ms at MPC h = 10) is skipped while it would fail: after a refined
+            # polishing is skipped while it would fail: after a refined
             # answer whose start guess (OSQP's own active-set rule) was wrong, until one where
             # it was right (or the refinement gave up).
             polish = self.refine is None or self._polish
@@ -409,8 +429,8 @@ class OsqpQp:
         return self._finish(info, x, y, iters, t0)
 
     def _backup_solve(self, sol: QpSolution, t0: float) -> QpSolution:
-        """The same QP by Clarabel (interior point: ~10 iterations whatever the active set's
-        degeneracy); rows with l = u are equalities, infinite bounds are dropped."""
+        """The same QP by Clarabel (interior point: an iteration count nearly independent of the
+        active set's degeneracy); rows with l = u are equalities, infinite bounds are dropped."""
         l, u = self.l, self.u
         eq = l == u
         lo = (l > -OSQP_INF) & ~eq

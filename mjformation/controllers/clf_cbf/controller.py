@@ -121,7 +121,7 @@ class ClfCbfController(Controller):
         iters, solve_time = 0, 0.0
         statuses = []
         # after a failed guess the next tries wait 1, 2, 4, .. 16 steps (a deadlock changes the
-        # active set every step: there a failed try only adds ~0.1 ms to OSQP's time)
+        # active set every step, and a failed try adds its cost to OSQP's)
         self._wait -= 1
         if self._active is not None and self.params.active_set and self._wait <= 0:
             t0 = time.perf_counter()

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from mjformation.core.validation import param
+from mjformation.qp.osqp import solver_param
 
 OBJECTIVES = ("nominal", "min_norm")
 
@@ -40,17 +41,13 @@ class ClfCbfParams:
                            "tolerance).")
     all_pairs_max_agents: int = param(20, doc="Up to this many agents every pair owns rows; "
                                       "above, the pairs within 2 sensing_range (rebuilt).")
-    eps: float = param(1e-5, doc="OSQP's eps_abs = eps_rel.")
-    max_iter: int = param(1000, unit="iterations", doc="OSQP's cap per phase with the "
-                          "interior-point backup.")
-    max_iter_alone: int = param(4000, unit="iterations", doc="OSQP's cap per phase without "
-                                "the backup (backup_solver off or Clarabel not installed).")
+    eps: float = solver_param("eps")
+    max_iter: int = solver_param("max_iter", 1000)
+    max_iter_alone: int = solver_param("max_iter_alone")
     coarse_eps: float = param(1e-3, doc="Tolerance of the first, polished ADMM pass (0: a "
                               "single pass at eps).")
     adaptive_rho_tolerance: float = param(2.0, doc="OSQP's adaptive_rho_tolerance.")
-    backup_solver: bool = param(True, doc="Solve a stalled QP once with Clarabel (if "
-                                "installed).")
-    static_scaling: bool = param(False, doc="Equilibrate once instead of at every matrix "
-                                 "update.")
+    backup_solver: bool = solver_param("backup_solver")
+    static_scaling: bool = solver_param("static_scaling")
     active_set: bool = param(True, doc="Solve stage 0 first exactly from the previous step's "
                              "active set; OSQP only when that does not settle.")

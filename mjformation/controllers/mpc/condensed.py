@@ -167,7 +167,7 @@ class CondensedMpcProblem(MpcProblem):
         self.F = np.zeros((h, N, 2 * d))  # free response of the error state, steps 1..h
         self.tau = np.zeros(N)
         self._ed = np.zeros((2 + 2 * h, Nd))  # [e0; delta_0 .. delta_{h-1}] per axis
-        # views of the per-step buffers, made once (a view costs ~0.3 us; ~20 per step)
+        # views of the per-step buffers, made once (not per step)
         R, F, ed = self.R, self.F, self._ed
         dl = ed[2:].reshape(h, 2, N, d)
         e0 = ed[:2].reshape(2, N, d)

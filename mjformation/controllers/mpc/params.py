@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from mjformation.core.validation import ParamError, check_integer, check_positive, param
+from mjformation.qp.osqp import solver_param
 
 TERMINAL_COSTS = ("stage", "lqr")
 FORMULATIONS = ("auto", "sparse", "condensed")
@@ -61,11 +62,9 @@ class MpcParams(MpcCostParams):
     relinearize: int = param(0, doc="Extra linearise-and-solve passes per step.")
     all_pairs_max_agents: int = param(20, doc="Up to this many agents every pair owns rows; "
                                       "above, the pairs near each other (pattern rebuilt).")
-    eps: float = param(1e-5, doc="OSQP's eps_abs = eps_rel.")
-    max_iter: int = param(150, unit="iterations", doc="OSQP's cap per phase when the "
-                          "interior-point backup is available.")
-    max_iter_alone: int = param(4000, unit="iterations", doc="OSQP's cap per phase without "
-                                "the backup (backup_solver off or Clarabel not installed).")
+    eps: float = solver_param("eps")
+    max_iter: int = solver_param("max_iter", 150)
+    max_iter_alone: int = solver_param("max_iter_alone")
     rho: float = param(0.1, doc="OSQP's initial ADMM step size.")
     adaptive_rho: bool = param(True, doc="Let OSQP adapt rho.")
     coarse_eps: float = param(1e-2, doc="Tolerance of a first, polished ADMM pass followed by "
@@ -75,9 +74,7 @@ class MpcParams(MpcCostParams):
                                    "interval.")
     formulation: str = param("auto", doc="QP form: 'sparse', 'condensed' or 'auto' "
                              "(condensed for h <= 3).")
-    backup_solver: bool = param(True, doc="Solve a stalled QP once with Clarabel (if "
-                                "installed).")
-    static_scaling: bool = param(False, doc="Equilibrate once instead of at every matrix "
-                                 "update.")
+    backup_solver: bool = solver_param("backup_solver")
+    static_scaling: bool = solver_param("static_scaling")
     active_set: bool = param(True, doc="Solve the hard QP first exactly from the previous "
                              "step's active set; OSQP only when that does not settle.")
