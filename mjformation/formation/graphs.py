@@ -28,11 +28,22 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from mjformation.core.errors import ScenarioError
+from mjformation.core.validation import (
+    MISSING,
+    as_integer,
+    as_mapping,
+    as_number,
+    is_number,
+    key_path,
+)
 
 KINDS = ("none", "ring", "complete", "explicit", "range", "knn", "switching")
 
@@ -75,13 +86,6 @@ class Links:
         W[self.i, self.j] = self.w
         W[self.j, self.i] = self.w
         return W
-
-    def adjacency(self, n: int) -> np.ndarray:
-        """(N, N) bool: linked (whatever the weight)."""
-        A = np.zeros((n, n), dtype=bool)
-        A[self.i, self.j] = True
-        A[self.j, self.i] = True
-        return A
 
     def pairs(self) -> list[tuple[int, int]]:
         return [(int(a), int(b)) for a, b in zip(self.i, self.j, strict=True)]
@@ -263,6 +267,17 @@ class SwitchingGraph(CouplingGraph):
 
 
 # ----------------------------------------------------------------------------- specs
+@contextmanager
+def _as_spec_error():
+    """The shared input checks (:mod:`mjformation.core.validation`) raise ScenarioError; a
+    graph spec is checked before its file is known, so report its key path and value."""
+    try:
+        yield
+    except ScenarioError as exc:
+        got = "" if exc.value is MISSING else f", got {exc.value!r}"
+        raise GraphSpecError(exc.key or "", f"{exc.reason}{got}") from None
+
+
 def _spec(raw: Any, path: str) -> dict[str, Any]:
     if raw is None:
         return {"kind": "none"}
@@ -270,18 +285,12 @@ def _spec(raw: Any, path: str) -> dict[str, Any]:
         return {"kind": raw}
     if not isinstance(raw, Mapping):
         raise GraphSpecError(path, f"a graph is a kind name or a mapping with a kind, got {raw!r}")
-    spec = dict(raw)
-    kind = spec.get("kind")
+    kind = raw.get("kind")
     if kind not in KINDS:
-        raise GraphSpecError(f"{path}.kind" if path else "kind",
+        raise GraphSpecError(key_path(path, "kind"),
                              f"unknown graph kind {kind!r}; choose one of {', '.join(KINDS)}")
-    unknown = set(spec) - _KEYS[kind] - {"kind"}
-    if unknown:
-        k = sorted(unknown)[0]
-        raise GraphSpecError(f"{path}.{k}" if path else k,
-                             f"unknown key for a {kind} graph; allowed: "
-                             f"{', '.join(sorted(_KEYS[kind])) or '(none)'}")
-    return spec
+    with _as_spec_error():
+        return as_mapping(raw, tuple(_KEYS[kind]) + ("kind",), None, path)
 
 
 def _number(spec: Mapping, key: str, path: str, default: Any, low: float = 0.0,
@@ -289,14 +298,12 @@ def _number(spec: Mapping, key: str, path: str, default: Any, low: float = 0.0,
     v = spec.get(key, default)
     if v is None:
         return None
-    p = f"{path}.{key}" if path else key
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or np.isnan(v):
-        raise GraphSpecError(p, f"must be a number, got {v!r}")
-    if integer and float(v) != int(v):
-        raise GraphSpecError(p, f"must be an integer, got {v!r}")
-    if (v <= low) if strict else (v < low):
-        raise GraphSpecError(p, f"must be {'>' if strict else '>='} {low}, got {v!r}")
-    return int(v) if integer else float(v)
+    with _as_spec_error():
+        if integer:
+            return as_integer(v, None, key_path(path, key), low=int(low))
+        if is_number(v) and v == np.inf:  # unbounded (a knn graph's default range)
+            return float(v)
+        return as_number(v, None, key_path(path, key), low=low, strict=strict)
 
 
 def check_graph_spec(raw: Any, path: str = "") -> None:
@@ -306,26 +313,26 @@ def check_graph_spec(raw: Any, path: str = "") -> None:
     if kind in ("ring", "complete"):
         _number(spec, "weight", path, DEFAULT_WEIGHT)
     elif kind == "explicit":
-        _matrix(spec.get("matrix"), f"{path}.matrix" if path else "matrix", None)
+        _matrix(spec.get("matrix"), key_path(path, "matrix"), None)
     elif kind in ("range", "knn"):
         r = _number(spec, "range", path, np.inf if kind == "knn" else None, strict=True)
         if r is None:
-            raise GraphSpecError(f"{path}.range" if path else "range", "a range graph needs range")
+            raise GraphSpecError(key_path(path, "range"), "a range graph needs range")
         k = _number(spec, "k", path, None, low=1, integer=True)
         if kind == "knn" and k is None:
-            raise GraphSpecError(f"{path}.k" if path else "k", "a knn graph needs k")
+            raise GraphSpecError(key_path(path, "k"), "a knn graph needs k")
         _number(spec, "weight", path, DEFAULT_WEIGHT)
         br = _number(spec, "break_range", path, None, strict=True)
         if br is not None and br < r:
-            raise GraphSpecError(f"{path}.break_range" if path else "break_range",
+            raise GraphSpecError(key_path(path, "break_range"),
                                  f"must be >= range ({r})")
         f = _number(spec, "failure", path, 0.0)
         if f >= 1.0:
-            raise GraphSpecError(f"{path}.failure" if path else "failure", "must be < 1")
+            raise GraphSpecError(key_path(path, "failure"), "must be < 1")
         _number(spec, "seed", path, 0, integer=True)
     elif kind == "switching":
         graphs = spec.get("graphs")
-        gp = f"{path}.graphs" if path else "graphs"
+        gp = key_path(path, "graphs")
         if not isinstance(graphs, (list, tuple)) or not graphs:
             raise GraphSpecError(gp, "a switching graph needs a non-empty list of graphs")
         for m, g in enumerate(graphs):
@@ -339,7 +346,7 @@ def check_graph_spec(raw: Any, path: str = "") -> None:
             _number(spec, "period", path, None, strict=True)
         else:
             ts = spec["switch_times"]
-            tp = f"{path}.switch_times" if path else "switch_times"
+            tp = key_path(path, "switch_times")
             if not isinstance(ts, (list, tuple)) or not all(
                     isinstance(v, (int, float)) and not isinstance(v, bool) for v in ts):
                 raise GraphSpecError(tp, "must be a list of times [s]")
@@ -390,13 +397,13 @@ def make_graph(raw: Any, n: int, path: str = "") -> CouplingGraph:
         w = float(spec.get("weight", DEFAULT_WEIGHT))
         return StaticGraph(w * (1.0 - np.eye(n)))
     if kind == "explicit":
-        return StaticGraph(_matrix(spec["matrix"], f"{path}.matrix" if path else "matrix", n))
+        return StaticGraph(_matrix(spec["matrix"], key_path(path, "matrix"), n))
     if kind in ("range", "knn"):
         k = spec.get("k")
         return RangeGraph(n, float(spec.get("range", np.inf)), int(k) if k is not None else None,
                           float(spec.get("weight", DEFAULT_WEIGHT)), spec.get("break_range"),
                           float(spec.get("failure", 0.0)), int(spec.get("seed", 0)))
-    gp = f"{path}.graphs" if path else "graphs"
+    gp = key_path(path, "graphs")
     graphs = [make_graph(g, n, f"{gp}.{m}") for m, g in enumerate(spec["graphs"])]
     return SwitchingGraph(graphs, spec.get("switch_times", ()), spec.get("period"))
 
