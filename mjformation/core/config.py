@@ -4,7 +4,8 @@ Every field has a default so a scenario file only says what differs. Units are S
 thesis scenarios use its own "units" of length; time is always seconds. Vectors are tuples of
 length ``agents.dim`` (2 or 3) unless noted. See ``docs/scenario.md`` for every key.
 
-Validation lives in :mod:`mjformation.scenario.load`; these classes only hold checked values.
+Validation lives in :mod:`mjformation.scenario.load` (with the checks of
+:mod:`mjformation.core.validation`); these classes only hold checked values.
 """
 
 from __future__ import annotations
@@ -205,7 +206,7 @@ class Scenario:
     controller: the controller name; controller_params: parameters per controller name (the
     file's top-level sections named after controllers, e.g. ``lqr:``, ``mpc:``, ``hinf:``),
     so one scenario can carry settings for several controllers. automaton: the raw ``automaton``
-    section (hybrid formation switching), validated by :mod:`mjformation.formation.automaton`.
+    section (hybrid formation switching), validated by :mod:`mjformation.scenario.automaton`.
     """
 
     name: str
