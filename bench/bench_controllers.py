@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from mjformation.controllers import make_controller
+from mjformation.controllers.thesis.plant import ThesisPlant
 from mjformation.core.dynamics import agent_model
 from mjformation.core.types import ControlSetup, Observation
 from mjformation.formation.reference import make_reference
@@ -70,7 +71,7 @@ class Loop:
     def run(self, ctrl, steps=None, hook=None):
         """(wall times, cpu times, statuses, iterations) per step."""
         ctrl.reset(self.setup())
-        m = ctrl.linear_model(self.model)
+        m = ctrl.thesis_plant_model(self.model) if isinstance(ctrl, ThesisPlant) else self.model
         (a00, a01), (a10, a11) = m.A_axis
         b0, b1 = m.B_axis[:, 0]
         p, v = self.p0.copy(), self.v0.copy()

@@ -121,8 +121,8 @@ def matched_difference(a: np.ndarray, b: np.ndarray) -> float:
 
 def compare_plants() -> None:
     """Linear vs MuJoCo plant on example 1 and the trench (see the module docstring)."""
-    from mjformation.scenario.load import load_scenario
     from mjformation.api import run
+    from mjformation.scenario.load import load_scenario
 
     cases = [("hinf_example1", []), ("hinf_example1", ["obstacles=[]"]), ("hinf_example3", [])]
     head = (f"{'scene':<22s} {'plant':<16s} {'Phi(T)':>9s} {'max Phi':>9s} {'e(T)':>9s} "

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import math
 
+from mjformation.api import run
 from mjformation.metrics import formation_error_series
 from mjformation.scenario.load import load_scenario
-from mjformation.api import run
 
 CASES = (("clf_cbf_thesis", ()), ("mpc_thesis", ("mpc_thesis.horizon=1",)),
          ("mpc_thesis", ("mpc_thesis.horizon=10",)))

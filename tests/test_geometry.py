@@ -447,12 +447,12 @@ def test_from_config_every_kind(dim):
 @pytest.mark.parametrize("bad,key", [
     (dict(kind="blob"), "kind"),
     (dict(center=(0.0, 0.0, 0.0)), "center"),
-    (dict(radius=-1.0), "obstacles[o]"),
+    (dict(radius=-1.0), "obstacle 'o'"),
     (dict(kind="box", half_sizes=(1.0,)), "half_sizes"),
     (dict(kind="mesh", file="no_such_rock.stl"), "file"),
     (dict(kind="trench", direction=(0.0, 0.0), gap=1.0, wall_length=1.0, wall_thickness=1.0),
-     "obstacles[o]"),
-    (dict(kind="box", half_sizes=(1.0, 1.0), euler_deg=(10.0, 0.0, 0.0)), "obstacles[o]"),
+     "obstacle 'o'"),
+    (dict(kind="box", half_sizes=(1.0, 1.0), euler_deg=(10.0, 0.0, 0.0)), "obstacle 'o'"),
 ])
 def test_from_config_rejects_bad_input(bad, key):
     with pytest.raises(ScenarioError) as info:

@@ -427,8 +427,8 @@ def test_all_hinf_scenes_load():
 def test_example1_without_obstacles_converges(plant):
     """DF1 on both plants: from the paper's starts, without obstacles, the formation error ends
     under 1 % of its initial value (MuJoCo: velocity actuators with kv = 2000, a 0.5 ms lag)."""
-    from mjformation.scenario.load import load_scenario
     from mjformation.api import run
+    from mjformation.scenario.load import load_scenario
 
     sc = load_scenario(SCENES / "hinf_example1.yaml",
                        ["obstacles=[]", "hinf.drift=reference", "sim.duration=6.0"])
@@ -449,8 +449,8 @@ def test_example1_without_obstacles_converges(plant):
 
 
 def test_example1_with_obstacles_reports_the_index():
-    from mjformation.scenario.load import load_scenario
     from mjformation.api import run
+    from mjformation.scenario.load import load_scenario
 
     sc = load_scenario(SCENES / "hinf_example1.yaml")
     m = run(sc, plant="linear").metrics["hinf"]
@@ -460,9 +460,9 @@ def test_example1_with_obstacles_reports_the_index():
 
 
 def _trench_run(plant: str):
+    from mjformation.api import run
     from mjformation.scenario.load import load_scenario
     from mjformation.scenario.obstacles import obstacles_from_configs
-    from mjformation.api import run
 
     sc = load_scenario(SCENES / "hinf_example3.yaml")
     walls = obstacles_from_configs(sc.obstacles, 2)
@@ -510,8 +510,8 @@ def test_trench_on_the_mujoco_plant():
 @pytest.mark.parametrize("scene", sorted(p.name for p in SCENES.glob("hinf_*.yaml")))
 @pytest.mark.parametrize("plant", ["linear", "mujoco"])
 def test_hinf_scenes_run_without_contacts(scene, plant):
-    from mjformation.scenario.load import load_scenario
     from mjformation.api import run
+    from mjformation.scenario.load import load_scenario
 
     r = run(load_scenario(SCENES / scene), plant=plant)
     m = r.metrics

@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
+from mjformation.api import run
 from mjformation.cli import main
 from mjformation.core.errors import PhysicsError
 from mjformation.scenario.load import load_scenario, load_scenario_dict
 from mjformation.sim import plants
-from mjformation.api import run
 
 from .conftest import SCENES, make_raw
 

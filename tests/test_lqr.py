@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from mjformation.controllers.lqr import LqrController
+from mjformation.controllers.thesis.lqr import LqrThesisController
+from mjformation.controllers.thesis.plant import ThesisPlant
 from mjformation.core.dynamics import agent_model, double_integrator_axis
 from mjformation.core.types import ControlSetup, Observation, RefSample
 from mjformation.qp.riccati import dlqr
@@ -52,10 +54,11 @@ def test_closed_loop_stable_and_cost_equals_x0_P_x0(dim):
     assert cost == pytest.approx(x0 @ ctrl.P @ x0, rel=1e-6, abs=1e-6)
 
 
-def test_thesis_option_uses_thesis_plant_and_weights():
+def test_thesis_variant_uses_thesis_plant_and_weights():
     sc, model, setup, ref = _setup(dt=0.5)
-    ctrl = LqrController({"thesis": True})
-    lm = ctrl.linear_model(model)
+    ctrl = LqrThesisController()
+    assert isinstance(ctrl, ThesisPlant)
+    lm = ctrl.thesis_plant_model(model)
     np.testing.assert_array_equal(lm.A_axis, [[1, 1], [0, 1]])
     np.testing.assert_array_equal(lm.B_axis, [[0], [1]])
     ctrl.reset(setup)

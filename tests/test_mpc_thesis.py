@@ -11,6 +11,7 @@ import osqp
 import pytest
 import scipy.sparse as sp
 
+from mjformation.api import run
 from mjformation.campaign.compare import compare_specs
 from mjformation.controllers.thesis.mpc import (
     SLACK_WEIGHT,
@@ -22,7 +23,6 @@ from mjformation.controllers.thesis.mpc import (
 from mjformation.core.types import AgentModel, Observation
 from mjformation.qp.dense_dual import QP_INFEASIBLE, QP_MAX_ITER, QP_SOLVED, solve_dense_qp
 from mjformation.scenario.load import load_scenario
-from mjformation.api import run
 
 A_AXIS = np.array([[1.0, 0.5], [0.0, 1.0]])
 B_AXIS = np.array([[0.125], [0.5]])
@@ -313,7 +313,7 @@ def test_infeasible_hard_qp_takes_the_l1_stage():
     assert not np.any(tr.fallback)
 
 
-def test_prerun_at_first_call_without_scenario():
+def test_prerun_at_first_call_without_initial_state():
     seen = {}
 
     class Capture(MpcThesisController):
@@ -324,8 +324,9 @@ def test_prerun_at_first_call_without_scenario():
     ctrl = Capture({"horizon": 10})
     res = thesis_run("wave", "one", "MPC h=10", ctrl)
     late = MpcThesisController({"horizon": 10})
-    late.reset(dataclasses.replace(seen["setup"], scenario=None))
-    assert late.constrained is None and late.plant_velocity_noise() == 0.05
+    late.reset(dataclasses.replace(seen["setup"], initial_positions=None,
+                                   initial_velocities=None))
+    assert late.constrained is None and late.thesis_velocity_noise() == 0.05
     tr = res.trajectory
     cmd = late(Observation(0, 0.0, tr.positions[0], tr.velocities[0], None))
     assert late.constrained is True

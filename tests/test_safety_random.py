@@ -23,11 +23,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mjformation.api import run
 from mjformation.controllers import make_controller
 from mjformation.geometry import signed_distances
 from mjformation.scenario.load import load_scenario_dict
 from mjformation.scenario.obstacles import obstacles_from_configs
-from mjformation.api import run
 
 N_SCENES = 200
 TOL = 1e-6

@@ -5,9 +5,9 @@ import math
 
 import pytest
 
+from mjformation.api import run
 from mjformation.metrics import formation_error_series
 from mjformation.scenario.load import load_scenario
-from mjformation.api import run
 
 
 def final_error(ctrl, base, *extra):

@@ -3,9 +3,9 @@ random start), with every step solved."""
 
 import pytest
 
+from mjformation.api import run
 from mjformation.campaign.thesis_results import THESIS
 from mjformation.scenario.load import load_scenario
-from mjformation.api import run
 
 ROWS = sorted(k for k in THESIS if k[2] == "CLF-CBF")
 

@@ -27,11 +27,12 @@ from mjformation.core.config import Scenario
 from mjformation.core.dynamics import agent_model
 from mjformation.core.errors import PhysicsError, ScenarioError
 from mjformation.core.trajectory import Trajectory, TrajectoryLogger
-from mjformation.core.types import VELOCITY, Command, ControlSetup, Observation, SolveInfo
+from mjformation.core.types import Command, ControlSetup, Observation, SolveInfo
 from mjformation.formation.reference import make_reference
-from mjformation.formation.supervisor import build_supervisor
 from mjformation.metrics import compute_metrics
+from mjformation.qp.braking import fallback_input
 from mjformation.render.video import VideoRecorder
+from mjformation.scenario.automaton import build_supervisor
 from mjformation.scenario.initial import check_initial_state, initial_state
 from mjformation.scenario.load import validate_controller_params
 from mjformation.scenario.obstacles import obstacles_from_configs
@@ -90,10 +91,7 @@ def _unusable(model, vel: np.ndarray, kind: str, u: np.ndarray) -> Command:
     """The braking fallback for a command that cannot be applied (NaN, wrong shape)."""
     message = (f"controller returned an unusable command (shape {u.shape}, "
                f"finite={np.all(np.isfinite(u))})")
-    # brake: a = -v / dt clipped (acceleration) or v = 0 (velocity)
-    brake = (np.zeros_like(vel) if kind == VELOCITY
-             else np.clip(-vel / model.dt, -model.max_input, model.max_input))
-    return Command(u=brake, kind=kind,
+    return Command(u=fallback_input(model, vel, kind), kind=kind,
                    info=SolveInfo(status="fallback", fallback=True, message=message))
 
 
