@@ -187,6 +187,24 @@ class ClfCbfThesisController(Controller):
         A.data = Ax
         return QpMatrices(P=lay.P0 if stage == 0 else lay.P1, q=q, A=A, l=l, u=u)
 
+    def _solve_stage(self, stage: int, q: np.ndarray, Ax: np.ndarray, l: np.ndarray,
+                     u: np.ndarray):
+        """Solve stage 0 (hard rows) or 1 (relaxed rows): set up on first use, then update."""
+        lay = self.layout
+        qp = self.qp0 if stage == 0 else self.qp1
+        if qp is None:
+            A = (lay.A0 if stage == 0 else lay.A1).copy()
+            A.data = Ax.copy()
+            qp = OsqpQp(lay.P0 if stage == 0 else lay.P1, q, A, l, u, self.settings,
+                        accept_violation=THESIS_ACCEPT_VIOLATION)
+            if stage == 0:
+                self.qp0 = qp
+            else:
+                self.qp1 = qp
+        else:
+            qp.update(q=q, l=l, u=u, Ax=Ax)
+        return qp.solve()
+
     def _values(self, obs: Observation):
         ref = obs.reference
         centers = self.centers
@@ -203,27 +221,12 @@ class ClfCbfThesisController(Controller):
         q, Ax, l, u = self._values(obs)
         statuses = []
         t0 = time.perf_counter()
-        if self.qp0 is None:
-            A = lay.A0.copy()
-            A.data = Ax.copy()
-            self.qp0 = OsqpQp(lay.P0, q, A, l, u, self.settings,
-                              accept_violation=THESIS_ACCEPT_VIOLATION)
-        else:
-            self.qp0.update(q=q, l=l, u=u, Ax=Ax)
-        sol = self.qp0.solve()
+        sol = self._solve_stage(0, q, Ax, l, u)
         iters = sol.iterations
         statuses.append(sol.status)
         stage = 0
         if not sol.trusted and lay.no:
-            q1, Ax1, l1, u1 = lay.stage1(q, Ax, l, u)
-            if self.qp1 is None:
-                A = lay.A1.copy()
-                A.data = Ax1.copy()
-                self.qp1 = OsqpQp(lay.P1, q1, A, l1, u1, self.settings,
-                                  accept_violation=THESIS_ACCEPT_VIOLATION)
-            else:
-                self.qp1.update(q=q1, l=l1, u=u1, Ax=Ax1)
-            sol = self.qp1.solve()
+            sol = self._solve_stage(1, *lay.stage1(q, Ax, l, u))
             iters += sol.iterations
             statuses.append(sol.status)
             stage = 1
