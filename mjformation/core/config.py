@@ -221,6 +221,7 @@ class Scenario:
     render: RenderConfig
     automaton: Mapping[str, Any] | None = None
     description: str = ""
+    safety: Any = None  # the ``safety`` section: a SafetyFilterParams, or None (no filter)
 
     def params_for(self, controller: str | None = None) -> dict[str, Any]:
         """Parameters for ``controller`` (default: the scenario's own controller)."""

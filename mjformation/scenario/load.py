@@ -22,10 +22,18 @@ import yaml
 
 from mjformation.controllers import controller_class, controller_name, controller_names
 from mjformation.controllers.registry import is_class_path
+from mjformation.controllers.safety import (
+    FILTERS,
+    SPEED_LIMITS,
+    SafetyFilterParams,
+    check_safety_params,
+)
 from mjformation.core import config as S
 from mjformation.core.errors import ScenarioError
 from mjformation.core.paths import SCENES_DIR, asset_path
 from mjformation.core.validation import (
+    ParamError,
+    as_mapping,
     as_number,
     as_str,
     as_vector,
@@ -40,7 +48,7 @@ from mjformation.scenario.formation import formation_config
 from mjformation.scenario.initial import check_initial_state
 
 TOP_LEVEL = ("name", "description", "sim", "agents", "formation", "reference", "obstacles",
-             "controller", "render", "automaton")
+             "controller", "render", "automaton", "safety")
 
 __all__ = ["build_dataclass", "builtin_scenarios", "load_scenario", "load_scenario_dict",
            "read_yaml", "validate_controller_params"]
@@ -294,6 +302,22 @@ def _resolve_file_spec(spec: str, file: str) -> str:
     return spec
 
 
+def _safety(raw: Any, file: str) -> SafetyFilterParams | None:
+    """The ``safety`` section: None (no filter) or validated SafetyFilterParams."""
+    if raw is None:
+        return None
+    params = build_dataclass(SafetyFilterParams, as_mapping(raw, None, file, "safety"), file,
+                             "safety")
+    one_of(params.filter, FILTERS, file, "safety.filter")
+    one_of(params.speed_limit, SPEED_LIMITS, file, "safety.speed_limit")
+    try:
+        check_safety_params(params)
+    except ParamError as exc:
+        raise ScenarioError(str(exc), file, key_path("safety", exc.field),
+                            getattr(params, exc.field)) from None
+    return None if params.filter == "none" else params
+
+
 def validate_controller_params(name: str, params: Mapping[str, Any], file: str,
                                key: str | None = None) -> Any:
     """Build controller ``name``'s Params from ``params`` (ScenarioError on bad input)."""
@@ -367,10 +391,12 @@ def load_scenario_dict(raw: Mapping[str, Any], source: str = "<dict>",
             raise ScenarioError("must be a mapping", file, "automaton", automaton)
         parse_automaton(automaton, n, dim, file)
     description = raw.get("description", "")
+    safety = _safety(raw.get("safety"), file)
     scenario = S.Scenario(name=name, source=source, sim=sim, agents=agents, formation=formation,
                           reference=reference, obstacles=obstacles, controller=controller,
                           controller_params=types.MappingProxyType(params), render=render,
-                          automaton=automaton, description=str(description or ""))
+                          automaton=automaton, description=str(description or ""),
+                          safety=safety)
     check_initial_state(scenario)
     return scenario
 
