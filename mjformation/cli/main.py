@@ -19,7 +19,9 @@ from mjformation.cli import campaign as campaign_cli
 from mjformation.controllers import controller_names, describe_controller
 from mjformation.controllers.describe import describe_text
 from mjformation.controllers.registry import UnknownControllerError
+from mjformation.controllers.safety import FILTERS
 from mjformation.core.errors import MjformationError, PhysicsError, RenderError, ScenarioError
+from mjformation.core.paths import add_asset_dirs
 from mjformation.render.gl import check_gl
 from mjformation.scenario.load import builtin_scenarios, read_yaml
 
@@ -40,6 +42,10 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
                    "(default: the scenario's)")
     p.add_argument("--plant", choices=("mujoco", "linear"), help="plant (default: the "
                    "scenario's)")
+    p.add_argument("--safety", choices=FILTERS, help="wrap the controller in a safety filter "
+                   "(same as --set safety.filter=NAME)")
+    p.add_argument("--assets", action="append", default=[], metavar="DIR",
+                   help="a folder mesh files may come from, besides assets/ (repeatable)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,10 +83,14 @@ def _overrides(args) -> list[str]:
         out.append(f"controller={args.controller}")
     if getattr(args, "plant", None):
         out.append(f"sim.plant={args.plant}")
+    if getattr(args, "safety", None):
+        out.append(f"safety.filter={args.safety}")
     return out
 
 
 def _load(args):
+    if getattr(args, "assets", None):  # campaign workers inherit the environment
+        add_asset_dirs(args.assets)
     return load_scenario(args.file, _overrides(args))
 
 

@@ -26,9 +26,27 @@ SCENES_DIR = _data_dir("scenes")
 ASSETS_DIR = _data_dir("assets")
 
 
+#: extra asset folders (``--assets DIR``), os.pathsep-separated, inherited by worker processes
+EXTRA_ASSETS_ENV = "MJFORMATION_ASSET_DIRS"
+
+
 def assets_dir() -> Path:
     """The folder relative asset names are looked up in."""
     return Path(os.environ.get("MJFORMATION_ASSETS", ASSETS_DIR))
+
+
+def add_asset_dirs(dirs: list[str] | tuple[str, ...]) -> None:
+    """Allow mesh files from ``dirs`` too (the CLI's ``--assets``), for this process and the
+    processes it starts."""
+    have = [d for d in os.environ.get(EXTRA_ASSETS_ENV, "").split(os.pathsep) if d]
+    new = [str(Path(d).expanduser().resolve()) for d in dirs]
+    os.environ[EXTRA_ASSETS_ENV] = os.pathsep.join(dict.fromkeys(have + new))
+
+
+def asset_dirs() -> list[Path]:
+    """Every folder mesh files may come from: assets/ (or MJFORMATION_ASSETS), then --assets."""
+    extra = [Path(d) for d in os.environ.get(EXTRA_ASSETS_ENV, "").split(os.pathsep) if d]
+    return [assets_dir(), *extra]
 
 
 def asset_path(file: str | Path) -> Path:
