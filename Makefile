@@ -11,7 +11,7 @@ export PYOPENGL_PLATFORM ?= egl
 $(STAMP): pyproject.toml setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,ray]'
+	$(PY) -m pip install --quiet -e '.[dev,ray,rl]'
 	touch $(STAMP)
 
 venv: $(STAMP)
