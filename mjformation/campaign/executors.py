@@ -8,6 +8,10 @@ itself was lost (process killed, node lost); the runner records nothing for it, 
 * ``serial``: in this process, one after another (debugging, reference results);
 * ``local``: a process pool over this machine's cores (the default);
 * ``ray``: Ray tasks, on a local Ray instance or an existing cluster (``address``).
+
+Local workers die with their parent (:mod:`.lifeline`: a parent-death signal and a watchdog),
+so a killed campaign never leaves workers running and holding its stdout; they leave Ctrl-C
+to the parent, which then stops the pool (``close`` terminates the runs in flight).
 """
 
 from __future__ import annotations
@@ -21,10 +25,36 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from typing import Any
 
+from mjformation.campaign.lifeline import die_with_parent
 from mjformation.campaign.worker import execute_spec
-from mjformation.core.errors import MjformationError
+from mjformation.core.errors import MjformationError, ScenarioError
 
 EXECUTORS = ("serial", "local", "ray")
+
+
+def check_executor_args(name: str, workers: int | None = None,
+                        address: str | None = None) -> None:
+    """Refuse an unknown executor, a worker count that is not a positive integer, and an
+    address that is not ``auto``, ``host:port`` or ``ray://host:port`` or that is given
+    without the ray executor (every executor but ray would ignore it)."""
+    if name not in EXECUTORS:
+        raise ScenarioError(f"unknown executor; choose one of {', '.join(EXECUTORS)}",
+                            "<cli>", "--executor", name)
+    if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool)
+                                or workers < 1):
+        raise ScenarioError("must be a positive integer", "<cli>", "--workers", workers)
+    if address is None:
+        return
+    if name != "ray":
+        raise ScenarioError(f"joins a Ray cluster: only with --executor ray (not {name})",
+                            "<cli>", "--address", address)
+    if address == "auto":
+        return
+    target = address.removeprefix("ray://")
+    host, _, port = target.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536 or "/" in target:
+        raise ScenarioError("must be auto, host:port or ray://host:port (e.g. "
+                            "127.0.0.1:6379 or ray://head:10001)", "<cli>", "--address", address)
 
 
 class Executor(ABC):
@@ -68,12 +98,14 @@ class LocalExecutor(Executor):
         self.pool: ProcessPoolExecutor | None = None
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"))
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
+                                   initializer=die_with_parent, initargs=(os.getpid(),))
 
     def imap(self, specs):
         pending = list(specs)
         self.pool = self._new_pool()
         futures: dict = {}
+        finished = False
         try:
             while pending or futures:
                 while pending and len(futures) < 2 * self.workers:
@@ -93,16 +125,29 @@ class LocalExecutor(Executor):
                     for spec in list(futures.values()):
                         yield spec, None
                     futures.clear()
-                    self.pool.shutdown(wait=False, cancel_futures=True)
+                    self.close()
                     self.pool = self._new_pool()
+            finished = True
         finally:
             self.running = 0
-            self.close()
+            self.close(graceful=finished)
 
-    def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self.pool = None
+    def close(self, graceful: bool = False) -> None:
+        """Shut the pool down: idle workers exit (``graceful``), else every worker still
+        alive is terminated (Ctrl-C, an error in the caller, a broken pool)."""
+        pool, self.pool = self.pool, None
+        if pool is None:
+            return
+        if graceful:
+            pool.shutdown(wait=True, cancel_futures=True)
+            return
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=5)
 
 
 class RayExecutor(Executor):
@@ -127,9 +172,13 @@ class RayExecutor(Executor):
                                       "configure_logging": False}
             if address:
                 _check_reachable(address)
-                ray.init(address=address, **kwargs)
-            else:
-                ray.init(num_cpus=workers or os.cpu_count() or 1, **kwargs)
+                try:
+                    ray.init(address=address, **kwargs)
+                except Exception as exc:  # Ray raises several types; the reason is one line
+                    raise ScenarioError(f"cannot join a Ray cluster: {_first_line(exc)}",
+                                        "<cli>", "--address", address) from None
+            else:  # "local": a new instance on this machine, whatever RAY_ADDRESS says
+                ray.init(address="local", num_cpus=workers or os.cpu_count() or 1, **kwargs)
             self.started = True
         self.remote = ray.remote(num_cpus=1, max_retries=0)(execute_spec)
 
@@ -158,24 +207,30 @@ class RayExecutor(Executor):
             self.started = False
 
 
+def _first_line(exc: BaseException, limit: int = 200) -> str:
+    text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def _check_reachable(address: str, timeout: float = 5.0) -> None:
     """Fail fast with a clear error when a Ray address does not answer (ray.init would retry
-    for minutes). ``auto`` and addresses without a port are left to Ray."""
+    for minutes). ``auto`` is left to Ray (it looks for a cluster on this machine)."""
 
-    target = address.split("://", 1)[-1]
-    if address == "auto" or ":" not in target:
+    if address == "auto":
         return
-    host, _, port = target.rpartition(":")
+    host, _, port = address.removeprefix("ray://").rpartition(":")
     try:
         with socket.create_connection((host, int(port)), timeout=timeout):
             pass
     except (OSError, ValueError) as exc:
-        raise MjformationError(f"no Ray cluster answers at {address!r} ({exc}); start one "
-                               "with `ray start --head` or check --address") from None
+        raise ScenarioError(f"no Ray cluster answers there ({_first_line(exc)}); start one "
+                            "with `ray start --head` or check --address", "<cli>",
+                            "--address", address) from None
 
 
 def make_executor(name: str, run_dir: str | None = None, workers: int | None = None,
                   address: str | None = None) -> Executor:
+    check_executor_args(name, workers, address)
     if name == "serial":
         return SerialExecutor(run_dir)
     if name == "local":

@@ -13,6 +13,11 @@ Campaign file (YAML)::
     runs:                      # optional explicit runs, added to the grid's
       - {label: h20, controller: mpc, set: {mpc.horizon: 20}}
     video: [h20]               # labels of runs to render (videos are off otherwise)
+
+``name`` must be a safe folder name (:func:`~.files.safe_name`): it names ``results/<name>``.
+``load_campaign(path, sets)`` applies command-line ``--set KEY=VALUE``: a campaign key
+(``seed``, ``name``, ...) replaces the file's; any other key is a scenario override given to
+every run (before the run's own grid values and ``set:``).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from typing import Any
 
 import yaml
 
+from mjformation.campaign.files import safe_name
 from mjformation.campaign.spec import RunSpec
 from mjformation.core.errors import ScenarioError
 from mjformation.core.paths import SCENES_DIR
@@ -88,8 +94,35 @@ def grid_specs(scenario: str, grid: Mapping[str, Sequence[Any]],
     return specs
 
 
-def load_campaign(path: str | Path) -> tuple[dict[str, Any], list[RunSpec]]:
-    """(the campaign file's mapping, its run specs), validated before anything runs."""
+def split_sets(sets: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
+    """``--set`` items of a campaign: (campaign keys -> values, scenario overrides)."""
+    keys: dict[str, Any] = {}
+    overrides: list[str] = []
+    for item in sets:
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise ScenarioError("must look like key=value", "<cli>", "--set", item)
+        if key.strip() in CAMPAIGN_KEYS:
+            try:
+                keys[key.strip()] = yaml.safe_load(text)
+            except yaml.YAMLError:
+                raise ScenarioError("value is not valid YAML", "<cli>", f"--set {key}", text)
+        else:
+            overrides.append(item)
+    return keys, overrides
+
+
+def _check_label(label: Any, f: str, key: str) -> str:
+    text = str(label)
+    if len(text) > 200 or any(ord(c) < 32 or ord(c) == 127 for c in text):
+        raise ScenarioError("must be one line of at most 200 characters", f, key, text[:80])
+    return text
+
+
+def load_campaign(path: str | Path, sets: Sequence[str] = ()
+                  ) -> tuple[dict[str, Any], list[RunSpec]]:
+    """(the campaign file's mapping, its run specs), validated before anything runs;
+    ``sets``: command-line ``--set`` items (see the module docstring)."""
     path = Path(path)
     if not path.is_file():
         raise ScenarioError("no such campaign file", str(path))
@@ -103,6 +136,10 @@ def load_campaign(path: str | Path) -> tuple[dict[str, Any], list[RunSpec]]:
     for k in raw:
         if k not in CAMPAIGN_KEYS:
             raise ScenarioError(f"unknown key; allowed: {', '.join(CAMPAIGN_KEYS)}", f, k, raw[k])
+    cli_keys, cli_overrides = split_sets(sets)
+    raw = {**raw, **cli_keys}
+    if "name" in raw:
+        safe_name(raw["name"], f, "name")
     if "base" not in raw:
         raise ScenarioError("missing required key 'base'", f, "base")
     scenario = resolve_scenario(str(raw["base"]), path.parent)
@@ -120,22 +157,32 @@ def load_campaign(path: str | Path) -> tuple[dict[str, Any], list[RunSpec]]:
     for k, v in grid.items():
         if not isinstance(v, list) or not v:
             raise ScenarioError("must be a non-empty list of values", f, f"grid.{k}", v)
-    specs = grid_specs(scenario, grid, controllers, plants) if (grid or not raw.get("runs")) \
-        else []
-    for i, run in enumerate(raw.get("runs") or []):
+    specs = grid_specs(scenario, grid, controllers, plants, cli_overrides) \
+        if (grid or not raw.get("runs")) else []
+    runs = raw.get("runs") or []
+    if not isinstance(runs, list):
+        raise ScenarioError("must be a list of runs", f, "runs", runs)
+    for i, run in enumerate(runs):
         if not isinstance(run, dict):
             raise ScenarioError("must be a mapping", f, f"runs.{i}", run)
         unknown = set(run) - {"label", "controller", "plant", "set", "seed", "scenario"}
         if unknown:
             raise ScenarioError("unknown key", f, f"runs.{i}.{sorted(unknown)[0]}")
-        sets = run.get("set") or {}
-        ov = tuple(f"{k}={_fmt_value(v)}" for k, v in sets.items())
-        sc = resolve_scenario(run["scenario"], path.parent) if "scenario" in run else scenario
+        run_sets = run.get("set") or {}
+        if not isinstance(run_sets, dict):
+            raise ScenarioError("must be a mapping of key path -> value", f, f"runs.{i}.set",
+                                run_sets)
+        ov = tuple(cli_overrides) + tuple(f"{k}={_fmt_value(v)}" for k, v in run_sets.items())
+        sc = resolve_scenario(str(run["scenario"]), path.parent) if "scenario" in run \
+            else scenario
+        label = _check_label(run.get("label", f"run{i}"), f, f"runs.{i}.label")
         specs.append(RunSpec(scenario=sc, overrides=ov, controller=run.get("controller"),
-                             plant=run.get("plant"), seed=run.get("seed"),
-                             label=str(run.get("label", f"run{i}")),
-                             tags={"label": str(run.get("label", f"run{i}"))}))
-    videos = set(raw.get("video") or [])
+                             plant=run.get("plant"), seed=run.get("seed"), label=label,
+                             tags={"label": label}))
+    video = raw.get("video") or []
+    if not isinstance(video, list):
+        raise ScenarioError("must be a list of run labels", f, "video", video)
+    videos = {str(v) for v in video}
     if videos:
         specs = [RunSpec(**{**s.__dict__, "video": s.label in videos}) for s in specs]
     validate_specs(specs)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from mjformation.campaign.tables import flatten, lookup, write_tables
+from mjformation.campaign.tables import flatten, lookup, save_figure, write_tables
 
 DEFAULT_METRIC = "hinf_index"
 
@@ -90,5 +90,4 @@ def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metri
         ax2.legend(fontsize=8)
         ax2.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return [path]
+    return [save_figure(fig, path)]

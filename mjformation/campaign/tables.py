@@ -1,11 +1,13 @@
 """Results tables and charts of a campaign: results.csv, results.json, results.md, PNG bars.
 
-Rows are records flattened to the columns readers compare (tags first, then metrics).
+Rows are records flattened to the columns readers compare (tags first, then metrics). Every
+file is written through :mod:`.files` (atomically, never through a symlink).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from collections.abc import Iterable, Sequence
@@ -14,6 +16,8 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+
+from mjformation.campaign.files import make_dir, write_bytes, write_text
 
 METRIC_COLUMNS = (
     ("time_s", lambda m: m["wall_time_s"]),
@@ -72,7 +76,8 @@ def _fmt(v: Any) -> str:
         if math.isnan(v):
             return "nan"
         return f"{v:.4g}"
-    return str(v)
+    # a cell stays one cell: no line breaks or column separators from labels and errors
+    return " ".join(str(v).split()).replace("|", "\\|")
 
 
 def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
@@ -85,20 +90,21 @@ def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> st
 def write_tables(rows: Sequence[dict[str, Any]], out: Path, columns: Sequence[str],
                  title: str = "", stem: str = "results") -> list[Path]:
     """<stem>.csv (all columns), <stem>.json, <stem>.md (``columns``)."""
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     all_cols: list[str] = []
     for r in rows:
         for k in r:
             if k not in all_cols:
                 all_cols.append(k)
-    with open(out / f"{stem}.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=all_cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k) for k in all_cols})
-    (out / f"{stem}.json").write_text(json.dumps(list(rows), indent=1, default=str))
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=all_cols)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r.get(k) for k in all_cols})
+    write_text(out / f"{stem}.csv", buf.getvalue())
+    write_text(out / f"{stem}.json", json.dumps(list(rows), indent=1, default=str))
     md = (f"# {title}\n\n" if title else "") + markdown_table(rows, columns)
-    (out / f"{stem}.md").write_text(md)
+    write_text(out / f"{stem}.md", md)
     return [out / f"{stem}.csv", out / f"{stem}.json", out / f"{stem}.md"]
 
 
@@ -127,7 +133,12 @@ def bar_charts(rows: Sequence[dict[str, Any]], out: Path, group: str, series: st
         ax.legend(fontsize=8)
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()
-        path = out / f"{prefix}_{metric}.png"
-        fig.savefig(path, dpi=110)
-        files.append(path)
+        files.append(save_figure(fig, out / f"{prefix}_{metric}.png"))
     return files
+
+
+def save_figure(fig: Figure, path: Path, dpi: int = 110) -> Path:
+    """A PNG of ``fig`` at ``path``, written like every campaign file."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return write_bytes(path, buf.getvalue())

@@ -1,4 +1,9 @@
-"""CLI sub-commands over the campaign machinery: ``compare``, ``sweep``, ``campaign``."""
+"""CLI sub-commands over the campaign machinery: ``compare``, ``sweep``, ``campaign``.
+
+Every argument is checked before anything is written (docs/campaigns.md, "Hygiene"):
+``--workers`` a positive integer, ``--address`` only with ``--executor ray``, a campaign's
+``--seed`` not against its file's ``seed:`` (``--set seed=N`` replaces that).
+"""
 
 from __future__ import annotations
 
@@ -14,7 +19,8 @@ from mjformation.campaign.compare import (
     compare_specs,
     write_compare,
 )
-from mjformation.campaign.executors import EXECUTORS
+from mjformation.campaign.executors import EXECUTORS, check_executor_args
+from mjformation.campaign.files import add_owned_files, slug
 from mjformation.campaign.grid import (
     grid_specs,
     load_campaign,
@@ -25,16 +31,41 @@ from mjformation.campaign.grid import (
 from mjformation.campaign.runner import run_campaign
 from mjformation.campaign.sweep import DEFAULT_METRIC, write_sweep
 from mjformation.campaign.tables import flatten, lookup, write_tables
+from mjformation.controllers.safety import FILTERS
 from mjformation.core.errors import ScenarioError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, not {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, not {text!r}")
+    return value
 
 
 def _executor_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--executor", choices=EXECUTORS, default="local",
                    help="serial, local (process pool, default) or ray")
-    p.add_argument("--workers", type=int, help="worker processes / Ray CPUs (default: cores)")
-    p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
+    p.add_argument("--workers", type=_positive_int,
+                   help="worker processes / Ray CPUs, at least 1 (default: cores)")
+    p.add_argument("--address", help="Ray cluster to join, with --executor ray: auto, host:port "
+                   "or ray://host:port (default: start a local one)")
     p.add_argument("--resume", action="store_true", help="keep finished runs, run the rest")
-    p.add_argument("--seed", type=int, default=0, help="campaign seed")
+    p.add_argument("--seed", type=_seed, help="campaign seed (default 0)")
+    p.add_argument("--safety", choices=FILTERS, help="wrap every run's controller in a safety "
+                   "filter (the override safety.filter=NAME on every run)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
@@ -73,6 +104,9 @@ def add_campaign(sub) -> None:
     p = sub.add_parser("campaign", help="run a campaign file (a base scenario plus a grid/list)")
     p.add_argument("file")
     p.add_argument("--out", help="results folder (default results/<campaign name>)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a campaign key (seed=3, name=x) replaces the file's; any other key "
+                   "is a scenario override of every run (repeatable)")
     _executor_args(p)
 
 
@@ -95,34 +129,50 @@ def _report(result, out: Path, files) -> int:
     return 1 if (result.failures or result.lost) else 0
 
 
+def _overrides(args) -> list[str]:
+    extra = [f"safety.filter={args.safety}"] if args.safety else []
+    return list(args.overrides) + extra
+
+
+def _check(args) -> None:
+    """The arguments every campaign command shares (before anything is built or written)."""
+    check_executor_args(args.executor, args.workers, args.address)
+
+
+def _print_results(out: Path) -> None:
+    md = out / "results.md"
+    if md.is_file() and not md.is_symlink():
+        print(md.read_text())
+
+
 def cmd_compare(args) -> int:
+    _check(args)
     if args.seeds < 1:
         raise ScenarioError("must be at least 1", "<cli>", "--seeds", args.seeds)
     specs = compare_specs(args.preset, args.trajectories, args.obstacles, args.rows, args.plant,
-                          args.video, args.overrides, seeds=args.seeds)
+                          args.video, _overrides(args), seeds=args.seeds)
     validate_specs(specs)
     out = Path(args.out or f"results/compare-{args.preset}")
     result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
-                          args.seed, progress=not args.quiet)
+                          args.seed or 0, progress=not args.quiet)
     files = write_compare(result.records, out, args.preset) if result.records else []
-    md = out / "results.md"
-    if md.is_file():
-        print(md.read_text())
+    add_owned_files(out, files)
+    _print_results(out)
     return _report(result, out, files)
 
 
 def cmd_sweep(args) -> int:
+    _check(args)
     grid = parse_grid_args(args.grid)
     scenario = resolve_scenario(args.file)
-    specs = grid_specs(scenario, grid, [args.controller], [args.plant], args.overrides)
+    specs = grid_specs(scenario, grid, [args.controller], [args.plant], _overrides(args))
     validate_specs(specs)
-    out = Path(args.out or f"results/sweep-{Path(scenario).stem}")
+    out = Path(args.out or f"results/sweep-{slug(Path(scenario).stem, 'scenario')}")
     result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
-                          args.seed, progress=not args.quiet)
+                          args.seed or 0, progress=not args.quiet)
     files = write_sweep(result.records, grid, args.metric, out) if result.records else []
-    md = out / "results.md"
-    if md.is_file():
-        print(md.read_text())
+    add_owned_files(out, files)
+    _print_results(out)
     code = _report(result, out, files)
 
     ok = [r for r in result.records if r.get("status") == "ok"]
@@ -134,10 +184,14 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_campaign(args) -> int:
-    raw, specs = load_campaign(args.file)
-    name = raw.get("name") or Path(args.file).stem
+    _check(args)
+    raw, specs = load_campaign(args.file, _overrides(args))
+    if args.seed is not None and "seed" in raw and raw["seed"] != args.seed:
+        raise ScenarioError(f"the campaign file sets seed: {raw['seed']}; give --set "
+                            f"seed={args.seed} to replace it", "<cli>", "--seed", args.seed)
+    name = raw.get("name") or slug(Path(args.file).stem)
     out = Path(args.out or f"results/{name}")
-    seed = raw.get("seed", args.seed)
+    seed = raw.get("seed", args.seed or 0)
     result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
                           seed, progress=not args.quiet)
     rows = [flatten(r) for r in result.records]
@@ -145,6 +199,7 @@ def cmd_campaign(args) -> int:
     cols = ["label", *keys, "controller", "plant", "status", "formation_error_mean", "energy",
             "distance", "min_obstacle_clearance", "contacts_agent_obstacle", "time_s"]
     files = write_tables(rows, out, cols, title=f"campaign {name}") if rows else []
+    add_owned_files(out, files)
     return _report(result, out, files)
 
 
