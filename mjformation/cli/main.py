@@ -1,7 +1,8 @@
 """Command line: ``mjformation run | check | list | describe | compare | sweep | campaign``.
 
-Bad input is a one-line message and exit code 2 (a traceback only with ``--debug``); a run
-that fails mid-way keeps its outputs, says what happened and exits 1 (130 on Ctrl-C).
+Bad input (an unusable output location too) is a one-line message and exit code 2 (a
+traceback only with ``--debug``); a run that fails mid-way keeps its outputs, says what
+happened and exits 1 (130 on Ctrl-C, 143 on SIGTERM, 129 on SIGHUP).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from mjformation.api import load_scenario, run
+from mjformation.api import load_scenario, resume, run
 from mjformation.cli import campaign as campaign_cli
 from mjformation.controllers import controller_names, describe_controller
 from mjformation.controllers.describe import describe_text
@@ -22,6 +23,13 @@ from mjformation.controllers.registry import UnknownControllerError
 from mjformation.controllers.safety import FILTERS
 from mjformation.core.errors import MjformationError, PhysicsError, RenderError, ScenarioError
 from mjformation.core.paths import add_asset_dirs
+from mjformation.outputs.folder import (
+    DEFAULT_CHECKPOINT_EVERY,
+    OutputError,
+    check_target,
+    default_run_dir,
+)
+from mjformation.outputs.guard import exit_code, signal_name, signals_as_interrupts
 from mjformation.render.gl import check_gl
 from mjformation.scenario.load import builtin_scenarios, read_yaml
 
@@ -55,7 +63,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run one scenario: metrics, plots and an MP4")
     _scenario_args(p)
+    for action in p._actions:  # with --resume DIR the run's own scenario is used
+        if action.dest == "file":
+            action.nargs, action.default = "?", None
     p.add_argument("--out", help="run folder (default runs/<scenario>-<controller>-<plant>)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run folder "
+                   "(swapped out once the new run is written)")
+    p.add_argument("--checkpoint-every", type=int, default=DEFAULT_CHECKPOINT_EVERY,
+                   metavar="N", help="save the trajectory every N steps into the staging "
+                   f"folder, for --resume (default {DEFAULT_CHECKPOINT_EVERY}; 0: never)")
+    p.add_argument("--resume", metavar="DIR", help="continue the killed run whose folder "
+                   "(--out) is DIR from its last checkpoint, bit-identically")
     p.add_argument("--no-video", action="store_true", help="skip the video")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -162,33 +180,85 @@ def summary_table(metrics: dict) -> str:
 
 
 def cmd_run(args) -> int:
+    if args.resume:
+        if args.file or args.overrides or args.out or args.controller or args.plant \
+                or args.safety:
+            raise ScenarioError("--resume continues the run with its own scenario, controller, "
+                                "plant and folder; give no scenario or --set/--out", "<cli>",
+                                "--resume", args.resume)
+        with signals_as_interrupts():
+            return _finish_run(lambda: resume(args.resume, progress=not args.quiet), None)
+    if not args.file:
+        raise ScenarioError("a scenario file or built-in name is required (or --resume DIR)",
+                            "<cli>")
+    if args.checkpoint_every < 0:
+        raise ScenarioError("must be >= 0 (0: no checkpoints)", "<cli>", "--checkpoint-every",
+                            args.checkpoint_every)
     sc = _load(args)
+    out = Path(args.out) if args.out else default_run_dir(sc.name, args.controller or
+                                                          sc.controller, sc.sim.plant)
+    check_target(Path(os.path.abspath(out)), overwrite=args.overwrite)  # before any work
     want_video = sc.render.enabled and not args.no_video
     if want_video:
         check_gl()  # a RenderError here stops before any work, with the fix
-    out = Path(args.out) if args.out else Path("runs") / \
-        f"{sc.name}-{args.controller or sc.controller}-{sc.sim.plant}"
+    source = Path(sc.source)
+    recipe = {"file": str(source.resolve()) if source.is_file() else sc.source,
+              "overrides": _overrides(args),
+              "assets": [str(Path(d).expanduser().resolve()) for d in args.assets]}
+    with signals_as_interrupts():
+        return _finish_run(lambda: run(sc, out=out, video=want_video, progress=not args.quiet,
+                                       plots=not args.no_plots, overwrite=args.overwrite,
+                                       checkpoint_every=args.checkpoint_every, recipe=recipe),
+                           sc)
+
+
+def _kept(result, out) -> str:
+    """``in runs/x/ (manifest: partial)``, plus what could not be written."""
+    where = result.out_dir or out
+    status = (result.manifest or {}).get("status", "none written")
+    text = f"in {where}/ (manifest: {status})"
+    if result.not_written:
+        text += "; not written: " + ", ".join(f"{k} ({v})" for k, v in result.not_written.items())
+    return text
+
+
+def _finish_run(start: Callable, sc) -> int:
+    """Run ``start()`` (run or resume) and report it in a few lines; the exit code."""
     t0 = time.perf_counter()
     try:
-        result = run(sc, out=out, video=want_video, progress=not args.quiet,
-                     plots=not args.no_plots)
+        result = start()
     except PhysicsError as exc:
-        print(f"mjformation: physics error: {exc}; partial outputs kept in {out}/",
-              file=sys.stderr)
+        print(f"mjformation: physics error: {exc}; partial outputs kept "
+              f"{_kept(exc.result, None)}", file=sys.stderr)
         return EXIT_RUN_FAILED
-    except KeyboardInterrupt:
-        print(f"mjformation: interrupted; partial outputs kept in {out}/", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        partial = getattr(exc, "result", None)
+        if partial is None:
+            print(f"mjformation: interrupted ({signal_name(exc)}) before the first step; nothing "
+                  "written", file=sys.stderr)
+        else:
+            m = partial.metrics
+            when = (f"at control step {m['steps']} of {(partial.manifest or {}).get('n_steps')}"
+                    if m["termination"] == "interrupted" else
+                    f"while writing the outputs ({m['steps']} steps done)")
+            print(f"mjformation: interrupted ({signal_name(exc)}) {when}; run kept "
+                  f"{_kept(partial, None)}", file=sys.stderr)
+        return exit_code(exc)
     m = result.metrics
-    print(f"{sc.name} [{m['controller']}, {m['plant']}] -> {out}/ "
+    print(f"{m['scenario']} [{m['controller']}, {m['plant']}] -> {result.out_dir}/ "
           f"({time.perf_counter() - t0:.1f} s)")
     print(summary_table(m))
     video = m.get("video", {})
-    if "error" in video:
+    if "error" in video and "video.mp4" not in result.not_written:
         print(f"mjformation: video not written: {video['error']}", file=sys.stderr)
+    if result.medium_error is not None or result.not_written:
+        print(f"mjformation: {result.medium_error or 'outputs incomplete'}: what could be "
+              f"written is kept {_kept(result, None)}", file=sys.stderr)
+        if result.medium_error is not None:
+            return EXIT_RUN_FAILED
     if m["termination"] != "completed":
-        print(f"mjformation: run stopped early: {m['message']}; partial outputs kept",
-              file=sys.stderr)
+        print(f"mjformation: run stopped early: {m['message']}; partial outputs kept "
+              f"{_kept(result, None)}", file=sys.stderr)
         return EXIT_RUN_FAILED
     return 0
 
@@ -221,14 +291,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"mjformation: render error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OutputError as exc:  # the output location, checked before any work; --resume
+        if debug:
+            raise
+        print(f"mjformation: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except MjformationError as exc:
         if debug:
             raise
         print(f"mjformation: error: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
-    except KeyboardInterrupt:
-        print("mjformation: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        print(f"mjformation: interrupted ({signal_name(exc)})", file=sys.stderr)
+        return exit_code(exc)
 
 
 if __name__ == "__main__":

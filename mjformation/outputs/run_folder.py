@@ -1,4 +1,5 @@
-"""The run folder: metrics.json, trajectory.npz, events.json, scenario.json, plots, video.mp4.
+"""The run folder's contents: metrics.json, trajectory.npz, events.json, scenario.json, plots,
+video.mp4 (written through :class:`~mjformation.outputs.folder.RunFolder`).
 
 The video is a replay of the logged trajectory through the same MJCF scene, so rendering never
 holds the physics back and the video shows exactly what the metrics measured (also for the
@@ -10,8 +11,10 @@ zero-order hold (the path within a step is a quadratic).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,6 +24,8 @@ import numpy as np
 
 from mjformation.core.errors import RenderError
 from mjformation.core.trajectory import Trajectory
+from mjformation.outputs.folder import RunFolder
+from mjformation.outputs.guard import critical, signal_name
 from mjformation.render.plots import plot_run
 from mjformation.render.video import VideoRecorder
 from mjformation.scene.builder import build_scene
@@ -101,31 +106,111 @@ def _extent(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     return pts.min(axis=0), pts.max(axis=0)
 
 
-def write_outputs(result, scenario, obstacles: Sequence, out_dir: Path, video: bool,
+def scenario_hash(scenario) -> str:
+    """SHA-256 of the scenario's content (its ``source``, a mere label, left out)."""
+    data = _jsonable(scenario)
+    data.pop("source", None)
+    text = json.dumps(data, sort_keys=True, default=str, allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def write_outputs(result, scenario, obstacles: Sequence, out: RunFolder | Path, video: bool,
                   plots: bool = True, supervisor=None) -> list[Path]:
-    """Write the run folder; a failing plot or video is reported in metrics, not fatal."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """Write the run folder: trajectory, scenario, events and metrics first, then the plots,
+    then the video, then manifest.json, then the rename into place (see
+    :mod:`mjformation.outputs.folder`).
+
+    A failing plot or video is reported in metrics and the manifest, not fatal; so is a
+    disk-full or read-only error (what was written stays). A signal during the plots or the
+    video stops them (the rest is finished first, with signals held) and is re-raised by the
+    caller: ``folder.interrupted``. Returns the files in their final place.
+    """
+    folder = out if isinstance(out, RunFolder) else RunFolder.prepare(out, overwrite=True)
     traj, metrics = result.trajectory, result.metrics
-    files = [traj.save(out_dir / "trajectory.npz")]
-    (out_dir / "scenario.json").write_text(json.dumps(_jsonable(scenario), indent=2))
-    files.append(out_dir / "scenario.json")
-    (out_dir / "events.json").write_text(json.dumps(_jsonable(traj.events), indent=2))
-    files.append(out_dir / "events.json")
-    if plots and traj.steps > 0:
+    stopped = result.error if isinstance(result.error, KeyboardInterrupt) else None
+    folder.interrupted = None
+    pending = [n for n, want in (("plots", plots), ("video.mp4", video)) if want and traj.steps]
+    where = f"the run folder {folder.target}"
+    try:
+        with critical(where):
+            folder.produce("trajectory.npz", traj.save)
+            folder.write_json("scenario.json", _jsonable(scenario))
+            folder.write_json("events.json", _jsonable(traj.events))
+            folder.write_json("metrics.json", _jsonable(metrics))
+        if "plots" in pending:
+            _write_plots(folder, traj, obstacles, metrics, scenario)
+            pending.remove("plots")
+        if "video.mp4" in pending:
+            if stopped is not None:
+                why = f"skipped: the run was interrupted ({signal_name(stopped)})"
+            elif folder.medium_error is not None:
+                why = f"skipped: {folder.medium_error}"
+            else:
+                why = _write_video(folder, traj, scenario, obstacles, metrics, supervisor)
+            if why:
+                folder.not_written["video.mp4"] = why
+                metrics["video"] = {"error": why}
+            pending.remove("video.mp4")
+    except KeyboardInterrupt as exc:  # a signal during the plots or the video
+        folder.interrupted = exc
+        for name in pending:
+            folder.not_written[name] = f"interrupted by {signal_name(exc)}"
+        metrics["outputs_interrupted"] = signal_name(exc)
+    try:
+        with critical(where):
+            _finish(folder, traj, metrics, scenario)
+    except KeyboardInterrupt as exc:  # held during the finish, delivered after it
+        folder.interrupted = folder.interrupted or exc
+    final = folder.final or folder.path
+    return [final / name for name in folder.files]
+
+
+def _finish(folder: RunFolder, traj: Trajectory, metrics: dict, scenario) -> None:
+    """metrics.json again (with the plot and video entries), manifest.json, the rename."""
+    if "metrics.json" in folder.files:
+        folder.write_json("metrics.json", _jsonable(metrics))
+    reasons = []
+    if metrics["termination"] != "completed":
+        reasons.append(f"run {metrics['termination']}: {metrics.get('message', '')}")
+    info = {"termination": metrics["termination"], "message": metrics.get("message", ""),
+            "steps": traj.steps, "n_steps": scenario.sim.steps, "scenario": scenario.name,
+            "scenario_sha256": scenario_hash(scenario), "controller": metrics.get("controller"),
+            "plant": metrics.get("plant"), "reasons": reasons}
+    folder.finish(info)
+
+
+def _write_plots(folder: RunFolder, traj: Trajectory, obstacles, metrics, scenario) -> None:
+    title = f"{scenario.name} [{metrics['controller']}, {metrics['plant']}]"
+    with folder.tempdir() as tmp:
         try:
-            files += plot_run(traj, obstacles, out_dir, title=f"{scenario.name} "
-                              f"[{metrics['controller']}, {metrics['plant']}]")
+            paths = plot_run(traj, obstacles, tmp, title=title)
+            for p in paths:
+                os.replace(p, folder.path / p.name)
+                folder.added(p.name)
+        except OSError as exc:
+            folder.fail("plots", exc)
+            metrics["plot_error"] = folder.not_written["plots"]
         except Exception as exc:  # plots are a convenience; never lose the run for them
             metrics["plot_error"] = f"{type(exc).__name__}: {exc}"
-    if video and traj.steps > 0:
+            folder.fail("plots", metrics["plot_error"])
+
+
+def _write_video(folder: RunFolder, traj: Trajectory, scenario, obstacles, metrics,
+                 supervisor) -> str:
+    """Render video.mp4 (its encoder's temporary files inside the staging folder); returns
+    why it was not written, or ''."""
+    with folder.tempdir() as tmp:
         try:
-            frames = render_replay(traj, scenario, obstacles, out_dir / "video.mp4",
+            frames = render_replay(traj, scenario, obstacles, tmp / "video.mp4",
                                    metrics["controller"], supervisor)
-            metrics["video"] = {"path": "video.mp4", "frames": frames,
-                                "fps": scenario.render.fps}
-            files.append(out_dir / "video.mp4")
+            os.replace(tmp / "video.mp4", folder.path / "video.mp4")
         except RenderError as exc:
-            metrics["video"] = {"error": str(exc)}
-    (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
-    files.append(out_dir / "metrics.json")
-    return files
+            return str(exc)
+        except OSError as exc:
+            folder.fail("video.mp4", exc)
+            return folder.not_written["video.mp4"]
+        except Exception as exc:  # an encoder failure must not lose the run
+            return f"{type(exc).__name__}: {exc}"
+    folder.added("video.mp4")
+    metrics["video"] = {"path": "video.mp4", "frames": frames, "fps": scenario.render.fps}
+    return ""

@@ -9,6 +9,7 @@ and then re-raises PhysicsError / KeyboardInterrupt so the CLI can report them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,21 +27,31 @@ from mjformation.sim.simulation import Simulation
 class RunResult:
     """trajectory: the run (named arrays, :class:`~mjformation.core.trajectory.Trajectory`);
     metrics: the metrics.json dict; out_dir: the run folder (None if nothing was written);
-    files: what was written; error: the exception that stopped the run early, if any."""
+    files: what was written; error: the exception that stopped the run early, if any;
+    manifest: the run folder's manifest.json; not_written: files that could not be written,
+    with why; medium_error: a disk-full / read-only error met while writing, if any."""
 
     trajectory: Trajectory
     metrics: dict[str, Any]
     out_dir: Path | None = None
     files: list[Path] = field(default_factory=list)
     error: BaseException | None = None
+    manifest: dict[str, Any] | None = None
+    not_written: dict[str, str] = field(default_factory=dict)
+    medium_error: str | None = None
 
 
 def simulate(scenario: Scenario, controller: str | Controller | None = None,
              plant: str | None = None, progress: bool = False,
-             simulation: Simulation | None = None) -> tuple[RunResult, Simulation]:
+             simulation: Simulation | None = None,
+             on_step: Callable[[Simulation], None] | None = None
+             ) -> tuple[RunResult, Simulation]:
     """Run ``scenario`` closed loop to its last step (or the first failure).
 
-    Returns (result, the Simulation, whose scene, obstacles and supervisor the outputs use).
+    ``on_step(sim)`` is called after every step (the run folder's checkpoints); it must only
+    read the simulation, so the run is the same with or without it. An exception it raises
+    stops the run like one from the step. Returns (result, the Simulation, whose scene,
+    obstacles and supervisor the outputs use).
     Bad input (ScenarioError) is raised before any step; failures during the run are in
     ``result.error`` and ``result.metrics["termination"]``.
     """
@@ -55,12 +66,15 @@ def simulate(scenario: Scenario, controller: str | Controller | None = None,
     try:
         while not sim.done:
             sim.step()
+            if on_step is not None:
+                on_step(sim)
             if bar is not None:
                 bar.update(1)
     except PhysicsError as exc:  # Simulation.step has recorded the termination
         error = exc
     except KeyboardInterrupt as exc:
-        sim.stop("interrupted", f"interrupted at control step {sim.current_step}")
+        by = getattr(exc, "signal_name", "SIGINT")
+        sim.stop("interrupted", f"interrupted ({by}) at control step {sim.current_step}")
         error = exc
     except MjformationError as exc:
         sim.stop("error", str(exc))
