@@ -5,8 +5,8 @@ Controller parameters: :func:`check_positive` / :func:`check_integer` raise a
 key path, so a bad parameter reads ``file: mpc.horizon = 0: must be ...``.
 
 Scenario input: :func:`as_number`, :func:`as_integer`, :func:`as_bool`, :func:`as_str`,
-:func:`one_of`, :func:`positive`, :func:`as_vector`, :func:`as_mapping` and the typed-field
-conversion :func:`build_dataclass` raise a
+:func:`one_of`, :func:`positive`, :func:`at_most`, :func:`as_vector`, :func:`as_mapping`,
+:func:`safe_name` and the typed-field conversion :func:`build_dataclass` raise a
 :class:`~mjformation.core.errors.ScenarioError` naming the file, the dotted key path and the
 value, in one line.
 """
@@ -18,6 +18,7 @@ import math
 import re
 import types
 import typing
+import unicodedata
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -237,3 +238,52 @@ def build_dataclass(cls: type, raw: Any, file: str | None, key: str | None) -> A
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(str(exc), file, key) from None
+
+
+def at_most(value: Any, high: float, file: str | None, key: str | None) -> Any:
+    """``value`` if every number in it (a number, or a tuple / list of them, nested) is at
+    most ``high`` in magnitude: the range the model can take (MuJoCo refuses coordinates
+    beyond 1e10, and far smaller sizes already overflow a run)."""
+    if isinstance(value, (tuple, list)):
+        for i, x in enumerate(value):
+            at_most(x, high, file, key_path(key, i))
+    elif is_number(value) and abs(value) > high:
+        raise ScenarioError(f"must be at most {high:g} in magnitude", file, key, value)
+    return value
+
+
+#: longest name (``name`` of a scenario or a campaign): it becomes a folder name
+NAME_MAX = 100
+_NAME_FORBIDDEN = set('/\\<>:"|?*')
+
+
+def safe_name(value: Any, file: str | None, key: str | None) -> str:
+    """``value`` if it is safe as one folder name on every platform, else a ScenarioError
+    naming ``key``: a string of 1 to :data:`NAME_MAX` characters with no path separator
+    (``/``, ``\\``), none of ``<>:"|?*``, no control or format character (newline, NUL,
+    bidi override, ...), not starting with a dot or a dash, not starting or ending with a
+    space. Names are refused, not rewritten: what the user wrote is the folder's name."""
+    name = as_str(value, file, key)
+    if not name:
+        raise ScenarioError("must not be empty", file, key, value)
+    if len(name) > NAME_MAX:
+        raise ScenarioError(f"must be at most {NAME_MAX} characters (it names a folder)",
+                            file, key, value)
+    bad = next((c for c in name if c in _NAME_FORBIDDEN
+                or unicodedata.category(c)[0] in "CZ" and c != " "), None)
+    if bad is not None:
+        raise ScenarioError(f"must not contain {bad!r} (a name becomes one folder name: no "
+                            "path separators, control characters or line breaks)", file, key,
+                            value)
+    if name[0] in ".-" or name != name.strip():
+        raise ScenarioError("must not start with a dot or a dash, nor start or end with a "
+                            "space (it names a folder)", file, key, value)
+    return name
+
+
+def name_from_stem(stem: str) -> str:
+    """A safe name (see :func:`safe_name`) made from a file name's stem, for a scenario
+    without a ``name``: every unsafe character becomes ``_``, leading dots and dashes go."""
+    out = "".join("_" if c in _NAME_FORBIDDEN or unicodedata.category(c)[0] in "CZ"
+                  and c != " " else c for c in stem).strip().lstrip(".-").strip()
+    return out[:NAME_MAX] or "scenario"

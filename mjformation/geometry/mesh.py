@@ -27,12 +27,31 @@ from mjformation.geometry.base import BoundarySamples
 
 
 def load_vertices(file: str | Path) -> np.ndarray:
-    """The vertices (V, 3) of a mesh file (any format trimesh reads: STL, OBJ, PLY, ...)."""
-    mesh = trimesh.load(str(file), force="mesh")
-    vertices = np.asarray(mesh.vertices, dtype=float)
+    """The vertices (V, 3) of a mesh file (any format trimesh reads: STL, OBJ, PLY, ...).
+
+    Raises ValueError (naming the file) for a file trimesh cannot read or one without at
+    least 4 finite vertices.
+    """
+    try:
+        mesh = trimesh.load(str(file), force="mesh")
+        vertices = np.asarray(mesh.vertices, dtype=float)
+    except Exception as err:  # noqa: BLE001  (a garbage file fails in many ways inside trimesh)
+        raise ValueError(f"cannot read mesh file {Path(file).name}: {type(err).__name__}: "
+                         f"{err}") from None
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) < 4:
-        raise ValueError(f"mesh file {file} has no usable vertices (got {vertices.shape})")
+        raise ValueError(f"mesh file {Path(file).name} has no usable vertices "
+                         f"(got {vertices.shape})")
+    if not np.all(np.isfinite(vertices)) or np.abs(vertices).max() > 1e6:
+        raise ValueError(f"mesh file {Path(file).name} has vertices that are not finite or "
+                         "beyond 1e6 in magnitude")
     return vertices
+
+
+def _spans_volume(points: np.ndarray) -> bool:
+    """Whether ``points`` (V, 3) are not all (nearly) on one plane, line or point."""
+    centred = points - points.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    return bool(sv[0] > 0 and sv[-1] > 1e-9 * sv[0])
 
 
 class ConvexMesh(Shape):
@@ -84,9 +103,13 @@ class ConvexMesh(Shape):
                    file=path)
 
     def _build_polyhedron(self, world: np.ndarray) -> None:
+        flat = ValueError("mesh vertices span no volume (a flat or degenerate mesh; a 3-D "
+                          "scene needs a solid)")
+        if not _spans_volume(world):  # before qhull: trimesh's repair of a flat hull fails
+            raise flat
         hull = trimesh.convex.convex_hull(world)
         if not hull.is_volume or hull.volume <= 1e-12:
-            raise ValueError("mesh vertices span no volume (a flat or degenerate mesh)")
+            raise flat
         self._facets = self._frozen(hull.vertices[hull.faces])  # (F, 3, 3)
         self._normals = self._frozen(hull.face_normals)
         self._offsets = self._frozen(np.einsum("fd,fd->f", self._normals, self._facets[:, 0]))
@@ -95,7 +118,11 @@ class ConvexMesh(Shape):
         self.hull_vertices = self._frozen(hull.vertices)
 
     def _build_polygon(self, xy: np.ndarray) -> None:
-        hull = ConvexHull(xy)  # 2-D: vertices in counter-clockwise order
+        try:
+            hull = ConvexHull(xy)  # 2-D: vertices in counter-clockwise order
+        except Exception:  # noqa: BLE001  (scipy's QhullError: all points on one line)
+            raise ValueError("mesh vertices span no area in the xy plane (a 2-D scene "
+                             "uses the mesh's outline from above)") from None
         poly = xy[hull.vertices]
         nxt = np.roll(poly, -1, axis=0)
         edge = nxt - poly

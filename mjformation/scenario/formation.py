@@ -10,6 +10,7 @@ from typing import Any
 from mjformation.core.config import ASSIGNMENTS, SHAPES, FormationConfig
 from mjformation.core.errors import ScenarioError
 from mjformation.core.validation import as_integer, as_vector, build_dataclass, one_of, positive
+from mjformation.scenario.limits import check_fields
 
 
 def formation_config(raw: Mapping[str, Any] | None, n: int, dim: int, file: str, key: str,
@@ -17,6 +18,7 @@ def formation_config(raw: Mapping[str, Any] | None, n: int, dim: int, file: str,
     """The shape of ``raw`` for n agents in d = dim; ``count`` names what n counts (in the
     message for a wrong number of ``offsets``)."""
     fo = build_dataclass(FormationConfig, raw, file, key)
+    check_fields("formation", fo, file, key)
     one_of(fo.shape, SHAPES, file, f"{key}.shape")
     one_of(fo.assignment, ASSIGNMENTS, file, f"{key}.assignment")
     if fo.shape in ("circle", "polygon"):

@@ -84,7 +84,7 @@ def check_initial_state(scenario: Scenario) -> None:
         raise ScenarioError(f"agents {i} and {j} start overlapping (centres {dist:.3g} apart, "
                             f"radius {ag.radius})", file, "agents.initial",
                             [pos[i].tolist(), pos[j].tolist()])
-    obstacles = obstacles_from_configs(scenario.obstacles, ag.dim)
+    obstacles = obstacles_from_configs(scenario.obstacles, ag.dim, file)
     if obstacles:
         sd = signed_distances(obstacles, pos) - ag.radius  # (N, L)
         i, l = np.unravel_index(np.argmin(sd), sd.shape)

@@ -1,24 +1,29 @@
 """Load and validate scenario files into :class:`~mjformation.core.config.Scenario`.
 
-Everything a run needs is checked here, before any work starts: unknown keys, wrong types,
-NaN, non-positive sizes, a control period that is not a multiple of the timestep, agents that
-start overlapping each other or inside an obstacle, controller parameters. Each problem is a
-:class:`~mjformation.core.errors.ScenarioError` naming the file, the key path and the value.
+Everything a run needs is checked here, before any work starts: the file itself (read by
+:mod:`mjformation.scenario.yaml_io`: size, encoding, nesting, aliases, duplicate keys),
+unknown keys, wrong types, NaN, non-positive sizes, numbers beyond the model's range and runs
+beyond the machine (:mod:`mjformation.scenario.limits`), a control period that is not a
+multiple of the timestep, names that are not safe folder names, mesh files outside the asset
+folders, agents that start overlapping each other or inside an obstacle, controller
+parameters. Each problem is a :class:`~mjformation.core.errors.ScenarioError` naming the
+file, the key path and the value.
 
 ``overrides`` are ``key.path=value`` strings (the CLI's ``--set``); the value is parsed as YAML,
-so ``--set sim.steps=50`` gives an int and ``--set obstacles=[]`` a list.
+so ``--set sim.steps=50`` gives an int and ``--set obstacles=[]`` a list. ``sim.steps`` and
+``sim.duration`` say the same thing: one source (the file, or the overrides) giving both is
+an error unless they agree; an override of one replaces the file's other.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import types
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
-
-import yaml
 
 from mjformation.controllers import controller_class, controller_name, controller_names
 from mjformation.controllers.registry import is_class_path
@@ -30,7 +35,7 @@ from mjformation.controllers.safety import (
 )
 from mjformation.core import config as S
 from mjformation.core.errors import ScenarioError
-from mjformation.core.paths import SCENES_DIR, asset_path
+from mjformation.core.paths import SCENES_DIR, AssetPathError, asset_dirs, asset_path
 from mjformation.core.validation import (
     ParamError,
     as_mapping,
@@ -39,13 +44,22 @@ from mjformation.core.validation import (
     as_vector,
     build_dataclass,
     key_path,
+    name_from_stem,
     one_of,
     positive,
+    safe_name,
 )
 from mjformation.formation.reference import defaulted_params
 from mjformation.scenario.automaton import parse_automaton
 from mjformation.scenario.formation import formation_config
 from mjformation.scenario.initial import check_initial_state
+from mjformation.scenario.limits import (
+    MAX_STEPS,
+    check_fields,
+    check_magnitudes,
+    check_resources,
+)
+from mjformation.scenario.yaml_io import parse_yaml, read_yaml_file
 
 TOP_LEVEL = ("name", "description", "sim", "agents", "formation", "reference", "obstacles",
              "controller", "render", "automaton", "safety")
@@ -63,17 +77,12 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
             path = builtin
         else:
             raise ScenarioError("no such scenario file (or built-in scenario name)", str(path))
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ScenarioError(f"invalid YAML{where}: {getattr(exc, 'problem', exc)}", str(path))
+    raw = read_yaml_file(path)
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
         raise ScenarioError("a scenario file must be a mapping of sections", str(path))
-    raw.setdefault("name", path.stem)
+    raw.setdefault("name", name_from_stem(path.stem))
     raw["__source__"] = str(path)
     return raw
 
@@ -81,16 +90,15 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
 def apply_overrides(raw: dict[str, Any], overrides: Iterable[str], file: str) -> dict[str, Any]:
     """A copy of ``raw`` with each ``a.b.c=value`` set (lists indexed by number: obstacles.0.r)."""
     raw = copy.deepcopy(raw)
+    given = set()
     for item in overrides:
         if "=" not in item:
             raise ScenarioError("an override must look like key.path=value", "<cli>", "--set",
                                 item)
         key, text = item.split("=", 1)
         key = key.strip()
-        try:
-            value = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise ScenarioError("the override value is not valid YAML", "<cli>", key, text)
+        value = parse_yaml(text, "<cli>", key)
+        given.add(key)
         parts = key.split(".")
         node: Any = raw
         for i, part in enumerate(parts):
@@ -107,6 +115,9 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str], file: str) ->
                 if last:
                     node[part] = value
                 else:
+                    if not isinstance(node, dict):
+                        raise ScenarioError("cannot set a key inside a non-mapping", "<cli>",
+                                            key, node)
                     if node.get(part) is None:
                         node[part] = {}
                     if isinstance(node[part], str) and part == "controller":
@@ -115,16 +126,22 @@ def apply_overrides(raw: dict[str, Any], overrides: Iterable[str], file: str) ->
                     if not isinstance(node, (dict, list)):
                         raise ScenarioError("cannot set a key inside a non-mapping", "<cli>",
                                             key, node)
+    # an override of the run length replaces the file's other way of saying it
+    sim = raw.get("sim")
+    for mine, other in (("steps", "duration"), ("duration", "steps")):
+        if f"sim.{mine}" in given and f"sim.{other}" not in given and isinstance(sim, dict):
+            sim.pop(other, None)
     return raw
 
 
 # ----------------------------------------------------------------------------- section checks
 def _sim(raw: Any, file: str) -> S.SimConfig:
-    raw = dict(raw or {})
+    raw = as_mapping(raw, None, file, "sim")
     duration = raw.pop("duration", None)
     sim = build_dataclass(S.SimConfig, raw, file, "sim")
     positive(sim.timestep, file, "sim.timestep")
     positive(sim.control_period, file, "sim.control_period")
+    check_fields("sim", sim, file, "sim")
     ratio = sim.control_period / sim.timestep
     if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
         raise ScenarioError(f"must be a whole multiple of sim.timestep = {sim.timestep}", file,
@@ -133,8 +150,15 @@ def _sim(raw: Any, file: str) -> S.SimConfig:
         d = as_number(duration, file, "sim.duration")
         positive(d, file, "sim.duration")
         steps = d / sim.control_period
+        if not math.isfinite(steps) or steps > MAX_STEPS:
+            raise ScenarioError(f"needs {steps:.3g} control steps; at most {MAX_STEPS}", file,
+                                "sim.duration", duration)
         if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
             raise ScenarioError("must be a whole number of control periods", file,
+                                "sim.duration", duration)
+        if "steps" in raw and int(round(steps)) != sim.steps:
+            raise ScenarioError(f"gives {int(round(steps))} steps but sim.steps = {sim.steps}; "
+                                "give one of the two (or values that agree)", file,
                                 "sim.duration", duration)
         sim = dataclasses.replace(sim, steps=int(round(steps)))
     positive(sim.steps, file, "sim.steps")
@@ -156,6 +180,8 @@ def _agents(raw: Any, file: str) -> S.AgentsConfig:
     one_of(ag.dynamics, S.DYNAMICS, file, "agents.dynamics")
     ini = ag.initial
     one_of(ini.kind, S.INITIAL_KINDS, file, "agents.initial.kind")
+    check_fields("agents", ag, file, "agents")
+    check_fields("agents.initial", ini, file, "agents.initial")
     as_vector(ini.center, ag.dim, file, "agents.initial.center", allow_empty=True)
     if ini.kind == "explicit":
         if len(ini.positions) != ag.count:
@@ -177,10 +203,11 @@ def _agents(raw: Any, file: str) -> S.AgentsConfig:
 
 
 def _reference(raw: Any, file: str, dim: int) -> S.ReferenceConfig:
-    raw = dict(raw or {})
+    raw = as_mapping(raw, None, file, "reference")
     kind = as_str(raw.pop("kind", "straight"), file, "reference.kind")
     time_unit = positive(as_number(raw.pop("time_unit", 1.0), file, "reference.time_unit"),
                          file, "reference.time_unit")
+    check_fields("reference", S.ReferenceConfig(time_unit=time_unit), file, "reference")
     defaulted_params(kind, raw, dim, file)  # every parameter checked here, before any work
     return S.ReferenceConfig(kind=kind, time_unit=time_unit, params=types.MappingProxyType(raw))
 
@@ -208,6 +235,7 @@ def _obstacles(raw: Any, file: str, dim: int) -> tuple[S.ObstacleConfig, ...]:
         if "center" not in item:
             raise ScenarioError("missing required key 'center'", file, f"{key}.center")
         ob = build_dataclass(S.ObstacleConfig, item, file, key)
+        check_fields("obstacle", ob, file, key)
         if ob.name in names:
             raise ScenarioError("duplicate obstacle name", file, f"{key}.name", ob.name)
         names.add(ob.name)
@@ -238,8 +266,11 @@ def _obstacles(raw: Any, file: str, dim: int) -> tuple[S.ObstacleConfig, ...]:
             try:
                 asset_path(ob.file)
             except FileNotFoundError:
-                raise ScenarioError("mesh file not found (looked in assets/)", file,
+                raise ScenarioError("mesh file not found (looked in "
+                                    f"{', '.join(str(d) for d in asset_dirs())})", file,
                                     f"{key}.file", ob.file) from None
+            except AssetPathError as exc:
+                raise ScenarioError(str(exc), file, f"{key}.file", ob.file) from None
         out.append(ob)
     return tuple(out)
 
@@ -248,6 +279,7 @@ def _render(raw: Any, file: str) -> S.RenderConfig:
     if isinstance(raw, bool):
         raw = {"enabled": raw}
     r = build_dataclass(S.RenderConfig, raw, file, "render")
+    check_fields("render", r, file, "render")
     one_of(r.camera, S.CAMERAS, file, "render.camera")
     one_of(r.quality, S.QUALITIES, file, "render.quality")
     for k in ("width", "height", "fps", "speed"):
@@ -365,7 +397,9 @@ def load_scenario_dict(raw: Mapping[str, Any], source: str = "<dict>",
         if k not in TOP_LEVEL and k not in names:
             raise ScenarioError(f"unknown section; allowed: {', '.join(TOP_LEVEL)} or a "
                                 f"controller name ({', '.join(names)})", file, k, raw[k])
-    name = as_str(raw.get("name", Path(source).stem), file, "name")
+    check_magnitudes(raw, file)
+    name = safe_name(raw["name"], file, "name") if "name" in raw else \
+        name_from_stem(Path(source).stem)
     sim = _sim(raw.get("sim"), file)
     agents = _agents(raw.get("agents"), file)
     n, dim = agents.count, agents.dim
@@ -383,20 +417,27 @@ def load_scenario_dict(raw: Mapping[str, Any], source: str = "<dict>",
     if inline:
         own = controller_name(controller)
         params[own] = {**params.get(own, {}), **inline}
-    for cname, p in params.items():
-        validate_controller_params(cname, p, file)
+    built = {cname: validate_controller_params(cname, p, file) for cname, p in params.items()}
     automaton = raw.get("automaton")
     if automaton is not None:
         if not isinstance(automaton, dict):
             raise ScenarioError("must be a mapping", file, "automaton", automaton)
         parse_automaton(automaton, n, dim, file)
-    description = raw.get("description", "")
+    description = raw.get("description")
+    if description is not None:
+        as_str(description, file, "description")
     safety = _safety(raw.get("safety"), file)
     scenario = S.Scenario(name=name, source=source, sim=sim, agents=agents, formation=formation,
                           reference=reference, obstacles=obstacles, controller=controller,
                           controller_params=types.MappingProxyType(params), render=render,
                           automaton=automaton, description=str(description or ""),
                           safety=safety)
+    own = controller_name(controller)
+    try:
+        own_params = built.get(own) or controller_class(controller).Params()
+    except TypeError:  # an external controller's Params without defaults
+        own_params = None
+    check_resources(scenario, own_params, file)
     check_initial_state(scenario)
     return scenario
 

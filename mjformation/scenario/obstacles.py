@@ -11,13 +11,13 @@ from collections.abc import Iterable
 
 from mjformation.core.config import OBSTACLE_KINDS, ObstacleConfig
 from mjformation.core.errors import ScenarioError
-from mjformation.core.paths import asset_path, assets_dir
+from mjformation.core.paths import asset_path
 from mjformation.core.validation import as_vector, key_path
 from mjformation.geometry.base import Obstacle
 from mjformation.geometry.box import Box
 from mjformation.geometry.capsule import Capsule
 from mjformation.geometry.cylinder import Cylinder
-from mjformation.geometry.mesh import ConvexMesh
+from mjformation.geometry.mesh import ConvexMesh, load_vertices
 from mjformation.geometry.point import PointObstacle
 from mjformation.geometry.sphere import Sphere
 from mjformation.geometry.trench import trench_walls
@@ -67,14 +67,13 @@ def from_config(cfg: ObstacleConfig, dim: int, key: str = "obstacles",
             return list(trench_walls(cfg.name, cfg.center, cfg.direction, cfg.gap,
                                      cfg.wall_length, cfg.wall_thickness, cfg.height,
                                      **common))
-        # mesh
+        # mesh: a file inside the asset folders (core.paths.asset_path), read by trimesh
         try:
             path = asset_path(cfg.file)
-        except FileNotFoundError as err:
-            raise ScenarioError(f"{err} (relative names are looked up in {assets_dir()})",
-                                file, _key("file"), cfg.file) from None
-        return [ConvexMesh.from_file(cfg.name, path, cfg.center, cfg.scale, cfg.euler_deg,
-                                     **common)]
+            return [ConvexMesh(cfg.name, load_vertices(path), cfg.center, cfg.scale,
+                               cfg.euler_deg, file=path, **common)]
+        except (OSError, ValueError) as err:  # not found, outside assets, unreadable, flat
+            raise ScenarioError(str(err), file, _key("file"), cfg.file) from None
     except ScenarioError:
         raise
     except ValueError as err:
