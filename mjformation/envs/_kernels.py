@@ -11,6 +11,21 @@ from numba import njit
 
 
 @njit(cache=True)
+def _order(key, out):
+    """Indices of ``key`` ascending into ``out`` (insertion sort: a handful of entries)."""
+    n = key.size
+    for a in range(n):
+        out[a] = a
+    for a in range(1, n):
+        j = out[a]
+        b = a - 1
+        while b >= 0 and key[out[b]] > key[j]:
+            out[b + 1] = out[b]
+            b -= 1
+        out[b + 1] = j
+
+
+@njit(cache=True)
 def geometry(p, sd, g, radius, sensing_range, n_slots):
     """(obstacle slots (N, K, d+1), contact (N,) bool, dist (N, N)) at positions p (N, d).
 
@@ -23,9 +38,10 @@ def geometry(p, sd, g, radius, sensing_range, n_slots):
     n_obs = sd.shape[1]
     slots = np.zeros((n, n_slots, d + 1))
     contact = np.zeros(n, np.bool_)
+    order = np.empty(n_obs, np.int64)
     for i in range(n):
         if n_obs:
-            order = np.argsort(sd[i])
+            _order(sd[i], order)
             if sd[i, order[0]] < radius:
                 contact[i] = True
             for s in range(n_obs):
@@ -82,15 +98,17 @@ def local(p, v, rp, rv, cdot, dist, slots, n_neighbours, sensing_range):
     width = 3 * d + 1
     obs_size = slots.shape[1] * (d + 1)
     out = np.zeros((n, 3 * d + n_neighbours * width + obs_size), np.float32)
+    order = np.empty(n, np.int64)
+    key = np.empty(n)
     for i in range(n):
         for c in range(d):
             out[i, c] = p[i, c] - rp[i, c]
             out[i, d + c] = v[i, c] - rv[i, c]
             out[i, 2 * d + c] = cdot[c]
         if n_neighbours and n > 1:
-            key = dist[i].copy()
+            key[:] = dist[i]
             key[i] = np.inf
-            order = np.argsort(key)
+            _order(key, order)
             for s in range(min(n_neighbours, n - 1)):
                 j = order[s]
                 if key[j] > sensing_range:
@@ -110,14 +128,39 @@ def local(p, v, rp, rv, cdot, dist, slots, n_neighbours, sensing_range):
 
 
 @njit(cache=True)
-def squared_norms(a, b, scale):
-    """(N,) |a_i - b_i|^2 * scale (b None-free: pass zeros for |a_i|^2)."""
-    n, d = a.shape
-    out = np.empty(n)
+def command(action, bound, scale):
+    """The command of an action (N, d): clipped to [-bound, bound], times ``scale``; NaN
+    stays NaN (the Simulation brakes for it and records a fallback)."""
+    n, d = action.shape
+    u = np.empty((n, d))
     for i in range(n):
-        acc = 0.0
         for c in range(d):
-            x = a[i, c] - b[i, c]
-            acc += x * x
-        out[i] = acc * scale
-    return out
+            x = action[i, c]
+            if x > bound:
+                x = bound
+            elif x < -bound:
+                x = -bound
+            u[i, c] = x * scale
+    return u
+
+
+@njit(cache=True)
+def rewards(p, rp, u, contact, w_f, w_u, w_c):
+    """(per-agent rewards (N,), sum of |p_i - r_i|^2, of |u_i|^2, of contact_i): the reward
+    -(w_f |p_i - r_i|^2 + w_u |u_i|^2 + w_c contact_i) per agent (w_u already over u_max^2)."""
+    n, d = p.shape
+    out = np.empty(n)
+    f_sum = u_sum = c_sum = 0.0
+    for i in range(n):
+        f = 0.0
+        e = 0.0
+        for c in range(d):
+            x = p[i, c] - rp[i, c]
+            f += x * x
+            e += u[i, c] * u[i, c]
+        k = 1.0 if contact[i] else 0.0
+        out[i] = -(w_f * f + w_u * e + w_c * k)
+        f_sum += f
+        u_sum += e
+        c_sum += k
+    return out, f_sum, u_sum, c_sum

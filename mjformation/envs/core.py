@@ -162,7 +162,7 @@ class FormationCore:
         self.team_size = 2 * n * d + d + n * self.k * (d + 1)
         self.local_size = 3 * d + self.m * (3 * d + 1) + self.k * (d + 1)
         self.action_bound = 1.0 if self.scale_actions else self.max_input
-        self._zeros = np.zeros((n, d))
+        self._zeros = np.zeros((n, d))  # the command of a step that did not happen
         self._no_sd, self._no_g = np.zeros((n, 0)), np.zeros((n, 0, d))
         self.obs: Observation | None = None
 
@@ -195,9 +195,8 @@ class FormationCore:
         """Apply ``action`` (N, d) (clipped to the action box, scaled by max_input when
         ``scale_actions``); (observation, StepInfo or None, physics error message or "")."""
         a = np.asarray(action, dtype=float).reshape(self.n, self.d)
-        u = np.clip(a, -self.action_bound, self.action_bound)
-        if self.scale_actions:
-            u = u * self.max_input
+        u = _kernels.command(a, self.action_bound,
+                             self.max_input if self.scale_actions else 1.0)
         try:
             self.obs, info = self.sim.step(u)
         except PhysicsError as exc:  # the run is over; the last state stays observed
@@ -244,19 +243,15 @@ class FormationCore:
         """(per-agent rewards (N,), info entries) of the step just taken."""
         obs = self.obs
         w_f, w_u, w_c = self.weights
-        formation = _kernels.squared_norms(obs.positions, obs.reference.positions, 1.0)
-        if info is not None:
-            control = _kernels.squared_norms(np.asarray(info.command.u, float), self._zeros,
-                                             1.0 / self.max_input ** 2)
-        else:
-            control = self._zeros[:, 0]
-        contact = self.contacts.astype(float)
-        rewards = -(w_f * formation + w_u * control + w_c * contact)
-        f_sum, u_sum, c_sum = float(formation.sum()), float(control.sum()), float(contact.sum())
+        u = info.command.u if info is not None else self._zeros
+        inv = 1.0 / self.max_input ** 2
+        rewards, f_sum, u_sum, c_sum = _kernels.rewards(
+            obs.positions, obs.reference.positions, np.asarray(u, float), self.contacts, w_f,
+            w_u * inv, w_c)
         entries: dict[str, Any] = {
             "formation_error": math.sqrt(f_sum),
             "formation_cost": w_f * f_sum,
-            "control_cost": w_u * u_sum,
+            "control_cost": w_u * inv * u_sum,
             "contact_cost": w_c * c_sum,
             "agent_contacts": int(c_sum),
         }
