@@ -269,3 +269,14 @@ def test_random_policy_example_runs(monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["random_policy.py", "--steps", "10", "--seeds", "1"])
     runpy.run_path(str(ROOT / "docs" / "examples" / "random_policy.py"), run_name="__main__")
     assert "contacts" in capsys.readouterr().out
+
+
+def test_the_examples_of_docs_envs_md_run():
+    text = (ROOT / "docs" / "envs.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
+    assert len(blocks) == 2
+    space: dict = {}
+    exec(compile(blocks[0], "docs/envs.md", "exec"), space)  # a whole filtered episode
+    assert space["truncated"] and isinstance(space["info"]["safety_intervened"], bool)
+    exec(compile(blocks[1], "docs/envs.md", "exec"), space)
+    space["envs"].close()
