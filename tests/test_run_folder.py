@@ -241,17 +241,15 @@ def test_sigint_during_the_video_keeps_metrics_and_no_temp_files(tmp_path, capsy
 def test_disk_full_mid_write_keeps_the_rest_and_says_so_in_one_line(tmp_path, capsys,
                                                                     monkeypatch, what):
     full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    def fail(*a, **k):
+        raise full
+
     if what == "plots":
-        monkeypatch.setattr(RF, "plot_run", lambda *a, **k: (_ for _ in ()).throw(full))
+        monkeypatch.setattr(RF, "plot_run", fail)
+    elif what == "checkpoint":
+        monkeypatch.setattr(F, "save_uncompressed", fail)
     else:
-        real = Trajectory.save
-
-        def save(self, path):
-            if (what == "checkpoint") == ("checkpoint" in Path(path).name):
-                raise full
-            return real(self, path)
-
-        monkeypatch.setattr(Trajectory, "save", save)
+        monkeypatch.setattr(Trajectory, "save", fail)
     out = tmp_path / "r"
     code = _run(out, "--checkpoint-every", "5", plots=what == "plots")
     err = capsys.readouterr().err.strip().splitlines()
