@@ -13,6 +13,8 @@ rounds of ``--steps`` steps each, the median reported:
 * ``Simulation``   ``Simulation.step(u)`` alone, on the env's own Simulation (the layer
                    below the env: logging, observation, contact classification, checks)
 * ``mj_step x10``  ten raw ``mujoco.mj_step`` calls on the same model and data
+* the env's own work: ``FormationEnv.step`` over a stand-in Simulation that replays one
+  recorded step (command clipping, obstacle distances, observation, reward, info)
 
 Steps per second from per-thread CPU time (``time.thread_time``, what this process got) and
 from wall time; the load average is printed because a loaded machine slows the wall figure.
@@ -68,6 +70,27 @@ def _physics_runner(env: FormationEnv, substeps: int):
         for _ in range(substeps):
             mujoco.mj_step(m, d)
     return run
+
+
+class _Replay:
+    """A stand-in Simulation whose ``step`` returns one recorded step: what is left of
+    ``FormationEnv.step`` is the environment's own work (command, observation, reward)."""
+
+    def __init__(self, sim, command):
+        self.step_result = sim.step(command)
+
+    def step(self, command):
+        return self.step_result
+
+
+def env_own_work(steps: int, reps: int) -> float:
+    """Median CPU time [s] of ``steps`` FormationEnv steps over a replayed Simulation step."""
+    env = FormationEnv("wave_many", overrides={"sim.control_period": 0.1, "sim.steps": 10})
+    env.reset(seed=0)
+    action = np.full(env.action_space.shape, 0.3, np.float32)
+    env.core.sim = _Replay(env.sim, action * env.core.max_input)
+    _timed(lambda k: env.step(action), 200)
+    return statistics.median(_timed(lambda k: env.step(action), steps)[0] for _ in range(reps))
 
 
 def bench(integrator: str, steps: int, reps: int) -> dict[str, tuple[float, float]]:
@@ -131,7 +154,10 @@ def main() -> None:
               f"{per['env'] - per['mj_step x10']:.1f} us")
         if "env+filter" in per:
             print(f"  the filter costs {per['env+filter'] - per['env']:.1f} us per step")
-    print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
+    own = env_own_work(args.steps, args.reps)
+    print(f"\nthe env's own work per step (Simulation.step replayed): {1e6 * own / args.steps:.1f}"
+          f" us cpu")
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

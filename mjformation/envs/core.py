@@ -44,7 +44,7 @@ from mjformation.controllers.safety import SafetyFilterParams
 from mjformation.core.config import Scenario
 from mjformation.core.errors import PhysicsError
 from mjformation.core.types import ACCELERATION, VELOCITY, Command, Observation, SolveInfo
-from mjformation.envs import _kernels
+from mjformation.envs import _deps, _kernels
 from mjformation.geometry.queries import ObstacleSet
 from mjformation.sim.simulation import Simulation, StepInfo
 
@@ -278,6 +278,43 @@ class FormationCore:
 
     def close(self) -> None:
         self.sim.close()
+
+
+class EnvParts:
+    """What both environments share: building the core, ``sim``, ``filtered``, rendering."""
+
+    metadata: dict[str, Any] = {}
+
+    def _build(self, what: str, packages: tuple[str, ...], scenario, render_mode,
+               render_width, render_height, options: dict[str, Any]) -> FormationCore:
+        for package in packages:
+            _deps.require(what, package)
+        if render_mode not in (None, "rgb_array"):
+            _fail("render_mode", "must be None or 'rgb_array'", render_mode)
+        self.core = FormationCore(scenario, **options)
+        self.scenario = self.core.scenario
+        self.render_mode = render_mode
+        self._size = (render_width, render_height)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.sim.dt, 6)}
+        return self.core
+
+    @property
+    def sim(self) -> Simulation:
+        """The underlying Simulation (read it; do not step it behind the env's back)."""
+        return self.core.sim
+
+    @property
+    def filtered(self) -> bool:
+        """Whether every action goes through the safety filter."""
+        return self.core.filtered
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        return self.core.render(*self._size)
+
+    def close(self):
+        self.core.close()
 
 
 #: what a safety entry holds when the filter reported nothing that step

@@ -9,10 +9,10 @@ import numpy as np
 
 from mjformation.core.config import Scenario
 from mjformation.envs import _deps
-from mjformation.envs.core import FormationCore
+from mjformation.envs.core import EnvParts
 
 
-class FormationParallelEnv(_deps.PettingZooParallelEnv):
+class FormationParallelEnv(EnvParts, _deps.PettingZooParallelEnv):
     """A scenario's formation as a PettingZoo ``ParallelEnv``: agent ``agent_i`` commands
     robot i and sees its local observation (its own slot error, the reference velocity, its
     neighbours and obstacles within ``sensing_range``; layout in
@@ -29,29 +29,11 @@ class FormationParallelEnv(_deps.PettingZooParallelEnv):
     metadata = {"name": "mjformation_formation_v0", "render_modes": ["rgb_array"],
                 "render_fps": 10, "is_parallelizable": True}
 
-    def __init__(self, scenario: Scenario | str | Path, *, overrides=None,
-                 plant: str | None = None, render_mode: str | None = None,
-                 scale_actions: bool = True, sensing_range: float = 10.0,
-                 max_obstacles: int | None = None, max_neighbours: int | None = None,
-                 formation_weight: float = 1.0, control_weight: float = 0.01,
-                 contact_weight: float = 10.0, terminate_on_contact: bool = False,
-                 safety_filter=None, render_width: int | None = None,
-                 render_height: int | None = None):
-        _deps.require("FormationParallelEnv", "pettingzoo")
-        _deps.require("FormationParallelEnv")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode = {render_mode!r}: must be None or 'rgb_array'")
-        self.core = FormationCore(
-            scenario, overrides=overrides, plant=plant, scale_actions=scale_actions,
-            sensing_range=sensing_range, max_obstacles=max_obstacles,
-            max_neighbours=max_neighbours, formation_weight=formation_weight,
-            control_weight=control_weight, contact_weight=contact_weight,
-            terminate_on_contact=terminate_on_contact, safety_filter=safety_filter)
-        core = self.core
-        self.scenario = core.scenario
-        self.render_mode = render_mode
-        self._size = (render_width, render_height)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / core.sim.dt, 6)}
+    def __init__(self, scenario: Scenario | str | Path, *, render_mode: str | None = None,
+                 render_width: int | None = None, render_height: int | None = None,
+                 **options: Any):
+        core = self._build("FormationParallelEnv", ("pettingzoo", "gymnasium"), scenario,
+                           render_mode, render_width, render_height, options)
         self.possible_agents = [f"agent_{i}" for i in range(core.n)]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -70,11 +52,6 @@ class FormationParallelEnv(_deps.PettingZooParallelEnv):
 
     def action_space(self, agent: str):
         return self._action_space
-
-    @property
-    def filtered(self) -> bool:
-        """Whether every action goes through the safety filter."""
-        return self.core.filtered
 
     def _split(self, local: np.ndarray) -> dict[str, np.ndarray]:
         return {a: local[i] for i, a in enumerate(self.possible_agents)}
@@ -112,14 +89,6 @@ class FormationParallelEnv(_deps.PettingZooParallelEnv):
         if terminated or truncated:
             self.agents = []
         return out
-
-    def render(self):
-        if self.render_mode is None:
-            return None
-        return self.core.render(*self._size)
-
-    def close(self):
-        self.core.close()
 
     def state(self) -> np.ndarray:
         """The team's observation (the global state, as FormationEnv observes it)."""

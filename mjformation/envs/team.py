@@ -9,15 +9,15 @@ import numpy as np
 
 from mjformation.core.config import Scenario
 from mjformation.envs import _deps
-from mjformation.envs.core import FormationCore
+from mjformation.envs.core import EnvParts
 
 OBSERVATIONS = ("team", "local")
 
 
-class FormationEnv(_deps.GymEnv):
+class FormationEnv(EnvParts, _deps.GymEnv):
     """A scenario's formation as one ``gymnasium.Env``: the action is every agent's command.
 
-    Args:
+    Args (all but ``scenario`` keywords):
         scenario: a :class:`~mjformation.core.config.Scenario`, a scenario file or a built-in
             scene name (``mjformation list``); ``overrides`` as in ``load_scenario``
             (``{"sim.steps": 100}``; names and files only).
@@ -55,33 +55,15 @@ class FormationEnv(_deps.GymEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario: Scenario | str | Path, *, overrides=None,
-                 plant: str | None = None, render_mode: str | None = None,
-                 scale_actions: bool = True, observation: str = "team",
-                 sensing_range: float = 10.0, max_obstacles: int | None = None,
-                 max_neighbours: int | None = None, formation_weight: float = 1.0,
-                 control_weight: float = 0.01, contact_weight: float = 10.0,
-                 terminate_on_contact: bool = False, safety_filter=None,
-                 render_width: int | None = None, render_height: int | None = None):
-        _deps.require("FormationEnv")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode = {render_mode!r}: must be None or 'rgb_array'")
+    def __init__(self, scenario: Scenario | str | Path, *, render_mode: str | None = None,
+                 observation: str = "team", render_width: int | None = None,
+                 render_height: int | None = None, **options: Any):
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation = {observation!r}: must be one of "
                              f"{', '.join(OBSERVATIONS)}")
-        self.core = FormationCore(
-            scenario, overrides=overrides, plant=plant, scale_actions=scale_actions,
-            sensing_range=sensing_range, max_obstacles=max_obstacles,
-            max_neighbours=max_neighbours, formation_weight=formation_weight,
-            control_weight=control_weight, contact_weight=contact_weight,
-            terminate_on_contact=terminate_on_contact, safety_filter=safety_filter)
-        core = self.core
-        self.scenario = core.scenario
-        self.render_mode = render_mode
+        core = self._build("FormationEnv", ("gymnasium",), scenario, render_mode,
+                           render_width, render_height, options)
         self.observation_kind = observation
-        self._size = (render_width, render_height)
-        self.metadata = {**self.metadata,
-                         "render_fps": round(1.0 / core.sim.dt, 6)}
         spaces = _deps.spaces
         self.action_space = spaces.Box(-core.action_bound, core.action_bound,
                                        shape=(core.n, core.d), dtype=np.float32)
@@ -89,17 +71,6 @@ class FormationEnv(_deps.GymEnv):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
         self._encode = (core.team_observation if observation == "team"
                         else core.local_observations)
-
-    @property
-    def sim(self):
-        """The underlying :class:`~mjformation.sim.simulation.Simulation` (read it; do not
-        step it behind the environment's back)."""
-        return self.core.sim
-
-    @property
-    def filtered(self) -> bool:
-        """Whether every action goes through the safety filter."""
-        return self.core.filtered
 
     def encode(self, observation) -> np.ndarray:
         """This environment's observation of a Simulation ``Observation`` of the same
@@ -122,11 +93,3 @@ class FormationEnv(_deps.GymEnv):
             entries["physics_error"] = error
         truncated = not terminated and info is not None and info.done
         return self._encode(), float(rewards.sum()), terminated, truncated, entries
-
-    def render(self):
-        if self.render_mode is None:
-            return None
-        return self.core.render(*self._size)
-
-    def close(self):
-        self.core.close()
