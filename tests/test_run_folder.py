@@ -225,7 +225,9 @@ def test_sigint_during_the_video_keeps_metrics_and_no_temp_files(tmp_path, capsy
         return real(self, *a, **kw)
 
     monkeypatch.setattr(VideoRecorder, "capture", capture)
-    system_tmp = set(Path(tempfile.gettempdir()).glob("mjformation_video_*"))
+    system_tmp = tmp_path / "system_tmp"  # this process' own: others may share /tmp
+    system_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(system_tmp))
     out = tmp_path / "r"
     assert main(["run", *QUICK[:-1], "--no-plots", "--out", str(out)]) == 130
     assert seen and seen[0].startswith(str(tmp_path / "r.partial"))  # encoder temp: staged
@@ -233,7 +235,7 @@ def test_sigint_during_the_video_keeps_metrics_and_no_temp_files(tmp_path, capsy
     assert man["not_written"] == {"video.mp4": "interrupted by SIGINT"}
     assert json.loads((out / "metrics.json").read_text())["termination"] == "completed"
     assert not (out / "video.mp4").exists() and not (out / ".tmp").exists()
-    assert set(Path(tempfile.gettempdir()).glob("mjformation_video_*")) == system_tmp
+    assert tempfile.gettempdir() == str(system_tmp) and list(system_tmp.iterdir()) == []
 
 
 # ----------------------------------------------------------------------------- medium errors
