@@ -324,7 +324,7 @@ def test_disk_full_is_one_line(tmp_path, capsys, monkeypatch):
 # --- names ---------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", ["../../escaped", "/tmp/absolute", "two\nlines", "a/b", "",
-                                  ".hidden", "x" * 65, 5])
+                                  ".hidden", "x" * 101, 5])
 def test_hostile_campaign_names_are_refused(tmp_path, capsys, monkeypatch, name):
     work = tmp_path / "a" / "b"
     work.mkdir(parents=True)
@@ -341,7 +341,9 @@ def test_names_from_file_names_are_slugs(tmp_path, capsys, monkeypatch):
     spaced = tmp_path / "my study\n.yaml"
     path.rename(spaced)
     assert main(["campaign", str(spaced), *SHORT]) == 0
-    assert (tmp_path / "results" / "my-study" / "results.md").is_file()
+    (made,) = (tmp_path / "results").iterdir()
+    assert made.name.startswith("my study") and made.name.isprintable()
+    assert (made / "results.md").is_file()
     bad = campaign_file(tmp_path, runs=[{"label": "a\nb"}])
     one_line_error(capsys, main(["campaign", str(bad), "--out", "x", *SHORT]))
     bad = campaign_file(tmp_path, video=5)

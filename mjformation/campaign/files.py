@@ -8,9 +8,9 @@
   ``results.md``) is refused before anything runs.
 * **Write errors are one line** (:class:`OutputError`: disk full, read-only folder), and the
   temporary file is removed.
-* **Names are safe**: :func:`safe_name` accepts a folder name made of letters, digits, ``.``,
-  ``_`` and ``-`` (no separators, no control characters, at most 64 characters) and refuses
-  anything else; :func:`slug` makes one from a file name.
+* **Names are safe**: a campaign's ``name`` passes :func:`mjformation.core.validation.safe_name`
+  (one folder name: no separators, no control characters, bounded length), a name made from a
+  file name :func:`~mjformation.core.validation.name_from_stem`.
 """
 
 from __future__ import annotations
@@ -29,26 +29,10 @@ from mjformation.core.errors import MjformationError, ScenarioError
 OWN_FILE = re.compile(r"^(campaign\.json|summary\.json|results(_[\w.-]+)?\.(csv|json|md)|"
                       r"(sweep|bars)_[\w.-]+\.png)$")
 SUBDIRS = ("records", "runs")
-_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,63}$")
 
 
 class OutputError(MjformationError):
     """The output folder cannot be written (disk full, read-only, gone): one line."""
-
-
-def safe_name(value: Any, file: str, key: str) -> str:
-    """``value`` if it is a safe folder name, else a ScenarioError naming ``file: key``."""
-    if not isinstance(value, str) or not _NAME.match(value):
-        shown = value if not isinstance(value, str) or len(value) <= 80 else value[:80] + "..."
-        raise ScenarioError("must be a folder name of at most 64 letters, digits, '.', '_' or "
-                            "'-' (no path separators or control characters)", file, key, shown)
-    return value
-
-
-def slug(text: str, default: str = "campaign") -> str:
-    """A safe folder name made from ``text`` (a file's stem): other characters become '-'."""
-    out = re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-.")[:64].rstrip("-.")
-    return out or default
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -92,15 +76,19 @@ def make_dir(path: Path) -> Path:
     return path
 
 
-def read_campaign_json(root: Path) -> dict[str, Any] | None:
-    """The folder's campaign.json if it is one of ours (a mapping with ``specs``), else None."""
-    p = root / "campaign.json"
-    if p.is_symlink() or not p.is_file():
+def read_json(path: Path) -> Any:
+    """The JSON in the regular file ``path`` (not a symlink), or None if it cannot be read."""
+    if path.is_symlink() or not path.is_file():
         return None
     try:
-        data = json.loads(p.read_text())
+        return json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError):
         return None
+
+
+def read_campaign_json(root: Path) -> dict[str, Any] | None:
+    """The folder's campaign.json if it is one of ours (a mapping with ``specs``), else None."""
+    data = read_json(root / "campaign.json")
     return data if isinstance(data, dict) and isinstance(data.get("specs"), list) else None
 
 

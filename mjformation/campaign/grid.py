@@ -14,7 +14,8 @@ Campaign file (YAML)::
       - {label: h20, controller: mpc, set: {mpc.horizon: 20}}
     video: [h20]               # labels of runs to render (videos are off otherwise)
 
-``name`` must be a safe folder name (:func:`~.files.safe_name`): it names ``results/<name>``.
+``name`` names ``results/<name>``: it must be a safe folder name
+(:func:`~mjformation.core.validation.safe_name`).
 ``load_campaign(path, sets)`` applies command-line ``--set KEY=VALUE``: a campaign key
 (``seed``, ``name``, ...) replaces the file's; any other key is a scenario override given to
 every run (before the run's own grid values and ``set:``).
@@ -29,10 +30,10 @@ from typing import Any
 
 import yaml
 
-from mjformation.campaign.files import safe_name
 from mjformation.campaign.spec import RunSpec
 from mjformation.core.errors import ScenarioError
 from mjformation.core.paths import SCENES_DIR
+from mjformation.core.validation import safe_name
 from mjformation.scenario.load import load_scenario
 
 CAMPAIGN_KEYS = ("name", "base", "seed", "controllers", "plants", "grid", "runs", "video",

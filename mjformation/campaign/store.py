@@ -25,7 +25,7 @@ import numpy as np
 import osqp
 import scipy
 
-from mjformation.campaign.files import OutputError, make_dir, write_text
+from mjformation.campaign.files import OutputError, make_dir, read_json, write_text
 from mjformation.core.version import __version__
 
 
@@ -58,13 +58,7 @@ class ResultStore:
 
     def load(self, key: str) -> dict[str, Any] | None:
         """The record of ``key``, or None if there is none or it cannot be read back."""
-        p = self.path(key)
-        if p.is_symlink() or not p.is_file():
-            return None
-        try:
-            rec = json.loads(p.read_text())
-        except (OSError, UnicodeDecodeError, ValueError):
-            return None
+        rec = read_json(self.path(key))
         if not isinstance(rec, dict) or rec.get("key") != key or "status" not in rec \
                 or not isinstance(rec.get("spec"), dict):
             return None

@@ -20,7 +20,7 @@ from mjformation.campaign.compare import (
     write_compare,
 )
 from mjformation.campaign.executors import EXECUTORS, check_executor_args
-from mjformation.campaign.files import add_owned_files, slug
+from mjformation.campaign.files import add_owned_files
 from mjformation.campaign.grid import (
     grid_specs,
     load_campaign,
@@ -33,6 +33,7 @@ from mjformation.campaign.sweep import DEFAULT_METRIC, write_sweep
 from mjformation.campaign.tables import flatten, lookup, write_tables
 from mjformation.controllers.safety import FILTERS
 from mjformation.core.errors import ScenarioError
+from mjformation.core.validation import name_from_stem
 
 
 def _positive_int(text: str) -> int:
@@ -167,7 +168,7 @@ def cmd_sweep(args) -> int:
     scenario = resolve_scenario(args.file)
     specs = grid_specs(scenario, grid, [args.controller], [args.plant], _overrides(args))
     validate_specs(specs)
-    out = Path(args.out or f"results/sweep-{slug(Path(scenario).stem, 'scenario')}")
+    out = Path(args.out or f"results/sweep-{name_from_stem(Path(scenario).stem)}")
     result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
                           args.seed or 0, progress=not args.quiet)
     files = write_sweep(result.records, grid, args.metric, out) if result.records else []
@@ -189,7 +190,7 @@ def cmd_campaign(args) -> int:
     if args.seed is not None and "seed" in raw and raw["seed"] != args.seed:
         raise ScenarioError(f"the campaign file sets seed: {raw['seed']}; give --set "
                             f"seed={args.seed} to replace it", "<cli>", "--seed", args.seed)
-    name = raw.get("name") or slug(Path(args.file).stem)
+    name = raw.get("name") or name_from_stem(Path(args.file).stem)
     out = Path(args.out or f"results/{name}")
     seed = raw.get("seed", args.seed or 0)
     result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
