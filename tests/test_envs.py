@@ -5,6 +5,7 @@ contact termination, the safety filter's report, vector envs and bad constructor
 from __future__ import annotations
 
 import dataclasses
+import re
 import runpy
 import sys
 import warnings
@@ -271,11 +272,15 @@ def test_random_policy_example_runs(monkeypatch, capsys):
     assert "contacts" in capsys.readouterr().out
 
 
-def test_the_examples_of_docs_envs_md_run():
+def test_the_examples_of_docs_envs_md_and_the_readme_run():
     text = (ROOT / "docs" / "envs.md").read_text()
     blocks = [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
     assert len(blocks) == 2
+    readme = (ROOT / "README.md").read_text().split("## Learning environments", 1)[1]
+    (example,) = re.findall(r"```py\n(.*?)```", readme.split("\n## ", 1)[0], re.S)
     space: dict = {}
+    exec(compile(example, "README.md", "exec"), space)
+    assert space["done"] and "safety_intervened" in space["info"]
     exec(compile(blocks[0], "docs/envs.md", "exec"), space)  # a whole filtered episode
     assert space["truncated"] and isinstance(space["info"]["safety_intervened"], bool)
     exec(compile(blocks[1], "docs/envs.md", "exec"), space)
