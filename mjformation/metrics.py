@@ -13,7 +13,8 @@ Thesis definitions (one stacked norm over all agents, positions only; T control 
 Safety: min_obstacle_clearance = min over k, i, obstacles of signed surface distance minus the
 agent radius (negative = penetration); min_agent_distance = min over k, i < j of
 ||p_i - p_j|| - 2 radius. Contacts: number of control steps in which any physics substep had
-a MuJoCo contact of that kind.
+a MuJoCo contact of that kind. Safety filter (only for runs it filtered): ``safety_filter``
+{interventions, mean_correction, max_correction, relaxed_steps, fallback_steps, ...}.
 """
 
 from __future__ import annotations
@@ -102,7 +103,7 @@ def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
     status, counts = np.unique(traj.status, return_counts=True)
     sim_time = T * traj.dt
     pct = (lambda q: float(np.percentile(ctime, q))) if T else (lambda q: 0.0)
-    return {
+    out = {
         "scenario": scenario,
         "controller": controller,
         "plant": plant,
@@ -149,4 +150,24 @@ def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
             "status_counts": {str(s): int(c) for s, c in zip(status, counts)},
         },
         "events": sum(not e.get("deferred") for e in traj.events),
+    }
+    if getattr(traj, "safety_filter", False):
+        out["safety_filter"] = safety_filter_metrics(traj)
+    return out
+
+
+def safety_filter_metrics(traj: Trajectory) -> dict[str, Any]:
+    """The filter's summary: interventions (steps where u != u_nom), mean and max
+    |u - u_nom|_2 over the steps [command units], relaxed and fallback steps, max slack,
+    median filter CPU time [s]."""
+    T = traj.steps
+    corr = np.asarray(traj.safety_correction, float)
+    return {
+        "interventions": int(np.sum(traj.safety_intervened)),
+        "mean_correction": float(corr.mean()) if T else 0.0,
+        "max_correction": float(corr.max()) if T else 0.0,
+        "relaxed_steps": int(np.sum(traj.safety_relaxed)),
+        "fallback_steps": int(np.sum(traj.safety_fallback)),
+        "max_slack": float(np.max(traj.safety_slack)) if T else 0.0,
+        "median_time_s": float(np.median(traj.safety_time)) if T else 0.0,
     }

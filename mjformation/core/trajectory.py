@@ -28,7 +28,11 @@ class Trajectory:
     controller call; contacts_agent_obstacle, contacts_agent_agent (T,) number of physics
     substeps of the step with such a contact (0 on the linear plant); modes (T+1,) automaton
     vertex; active (T+1, N) bool; events: the automaton's event log; termination: completed,
-    interrupted, physics_error or error; message: what stopped it.
+    interrupted, physics_error or error; message: what stopped it. Safety filter (all (T,),
+    zeros without it; ``safety_filter`` True when it ran): safety_correction |u - u_nom|_2
+    over all agents [command units], safety_intervened, safety_relaxed, safety_fallback
+    (bool), safety_slack [units], safety_time [s] (its CPU time); ``commands`` then holds the
+    filtered (applied) command.
     """
 
     dt: float
@@ -55,6 +59,19 @@ class Trajectory:
     termination: str = "completed"
     message: str = ""
     command_kind: str = "acceleration"
+    safety_correction: np.ndarray | None = None
+    safety_intervened: np.ndarray | None = None
+    safety_relaxed: np.ndarray | None = None
+    safety_fallback: np.ndarray | None = None
+    safety_slack: np.ndarray | None = None
+    safety_time: np.ndarray | None = None
+    safety_filter: bool = False
+
+    def __post_init__(self) -> None:
+        T = len(self.commands)
+        for name, dtype in SAFETY_FIELDS:
+            if getattr(self, name) is None:  # a run without the filter, or an older file
+                setattr(self, name, np.zeros(T, dtype=dtype))
 
     @property
     def steps(self) -> int:
@@ -74,6 +91,9 @@ class Trajectory:
         arrays = {k: getattr(self, k) for k in ARRAY_FIELDS}
         meta = {"dt": self.dt, "termination": self.termination, "message": self.message,
                 "command_kind": self.command_kind, "events": self.events}
+        if self.safety_filter:  # runs without the filter keep their files unchanged
+            arrays.update({k: getattr(self, k) for k, _ in SAFETY_FIELDS})
+            meta["safety_filter"] = True
         np.savez_compressed(path, **arrays, meta=np.array(json.dumps(meta, default=str)))
         return path
 
@@ -82,14 +102,21 @@ class Trajectory:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in ARRAY_FIELDS}
+            arrays.update({k: z[k] for k, _ in SAFETY_FIELDS if k in z.files})
         return cls(dt=meta["dt"], events=meta["events"], termination=meta["termination"],
-                   message=meta["message"], command_kind=meta["command_kind"], **arrays)
+                   message=meta["message"], command_kind=meta["command_kind"],
+                   safety_filter=bool(meta.get("safety_filter", False)), **arrays)
 
 
 ARRAY_FIELDS = ("t", "positions", "velocities", "ref_positions", "ref_velocities", "centre",
                 "offsets", "commands", "status", "iterations", "solve_time", "slack",
                 "violation", "fallback", "controller_time", "contacts_agent_obstacle",
                 "contacts_agent_agent", "modes", "active")
+#: the safety filter's per-step log (name, dtype), after ARRAY_FIELDS: correction
+#: |u - u_nom|_2, intervened, relaxed, fallback, largest slack, filter CPU time [s]
+SAFETY_FIELDS = (("safety_correction", float), ("safety_intervened", bool),
+                 ("safety_relaxed", bool), ("safety_fallback", bool), ("safety_slack", float),
+                 ("safety_time", float))
 
 
 class TrajectoryLogger:
@@ -118,6 +145,9 @@ class TrajectoryLogger:
         self.contacts_agent_agent = np.zeros(T, dtype=np.int64)
         self.modes = np.full(T + 1, "", dtype="<U32")
         self.active = np.ones((T + 1, N), dtype=bool)
+        self.safety_filter = False
+        for name, dtype in SAFETY_FIELDS:
+            setattr(self, name, np.zeros(T, dtype=dtype))
         self.events: list[dict[str, Any]] = []
         self.states_logged = 0
         self.steps_logged = 0
@@ -147,6 +177,16 @@ class TrajectoryLogger:
         self.fallback[k] = info.fallback
         self.controller_time[k] = controller_time
 
+    def safety(self, k: int, info: Any) -> None:
+        """The filter's SafetyInfo of step k (marks the run as filtered)."""
+        self.safety_filter = True
+        self.safety_correction[k] = info.correction
+        self.safety_intervened[k] = info.intervened
+        self.safety_relaxed[k] = info.relaxed
+        self.safety_fallback[k] = info.fallback
+        self.safety_slack[k] = info.slack
+        self.safety_time[k] = info.solve_time
+
     def contacts(self, k: int, agent_obstacle: int, agent_agent: int) -> None:
         self.contacts_agent_obstacle[k] = agent_obstacle
         self.contacts_agent_agent[k] = agent_agent
@@ -166,4 +206,6 @@ class TrajectoryLogger:
             contacts_agent_obstacle=self.contacts_agent_obstacle[c],
             contacts_agent_agent=self.contacts_agent_agent[c], modes=self.modes[s],
             active=self.active[s], events=list(self.events), termination=termination,
-            message=message, command_kind=self.command_kind)
+            message=message, command_kind=self.command_kind,
+            safety_filter=self.safety_filter,
+            **{name: getattr(self, name)[c] for name, _ in SAFETY_FIELDS})

@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from mjformation.controllers import Controller, controller_class, controller_name
+from mjformation.controllers.safety import CbfSafetyFilter, SafetyInfo
 from mjformation.controllers.thesis.plant import ThesisPlant
 from mjformation.core.config import Scenario
 from mjformation.core.dynamics import agent_model
@@ -51,7 +52,8 @@ class StepInfo:
     ``relaxed``, ``fallback``, ...); controller_time: wall time of the controller call [s]
     (0 when the caller gave the command); contacts_agent_obstacle / contacts_agent_agent:
     physics substeps of the step with such a contact; done: the run has reached its last
-    step (further ``step`` calls raise).
+    step (further ``step`` calls raise); safety: the filter's :class:`SafetyInfo` when the
+    scenario has a ``safety:`` section (``command`` is then the filtered command), else None.
     """
 
     step: int
@@ -61,6 +63,7 @@ class StepInfo:
     contacts_agent_obstacle: int
     contacts_agent_agent: int
     done: bool
+    safety: SafetyInfo | None = None
 
 
 def with_plant(scenario: Scenario, plant: str | None) -> Scenario:
@@ -124,6 +127,13 @@ class Simulation:
         self.obstacles = obstacles_from_configs(sc.obstacles, sc.agents.dim)
         self._moving = any(np.any(ob.velocity) for ob in self.obstacles)
         self.model = agent_model(sc.agents, self.dt)
+        self.safety: CbfSafetyFilter | None = None
+        if getattr(sc, "safety", None) is not None:
+            self.safety = CbfSafetyFilter(self.model, self.obstacles, sc.safety)
+            if ctrl.command_kind != self.safety.kind:
+                raise ScenarioError(f"the safety filter takes {self.safety.kind} commands, "
+                                    f"controller {self.controller_name!r} gives "
+                                    f"{ctrl.command_kind}", sc.source, "safety.filter", "cbf")
         self.supervisor = None
         self.plant: Plant | None = None
         self.scene = None
@@ -164,6 +174,8 @@ class Simulation:
                 self._close_renderer()
             self.plant = MujocoPlant(self.scene, self.model, sim.substeps, noise, sim.seed)
         self.plant.reset(p0, v0)
+        if self.safety is not None:
+            self.safety.reset()
         self.supervisor = (build_supervisor(sc, self.obstacles, self.dt)
                            if sc.automaton is not None else None)
         self.log = TrajectoryLogger(self.n_steps, self.model.n_agents, self.model.dim, self.dt,
@@ -230,6 +242,11 @@ class Simulation:
         u = np.asarray(cmd.u, float)
         if u.shape != obs.positions.shape or not np.isfinite(u.sum()):
             cmd = _unusable(self.model, obs.velocities, kind, u)
+        sinfo = None
+        if self.safety is not None:  # every command, the controller's or the caller's
+            u_safe, sinfo = self.safety.filter(obs, cmd.u, cmd.kind)
+            cmd = Command(u=u_safe, kind=cmd.kind, info=cmd.info)
+            self.log.safety(k, sinfo)
         self.log.command(k, cmd, ctime)
         try:
             report = self.plant.step(cmd.u, cmd.kind, k)
@@ -244,7 +261,7 @@ class Simulation:
                                           controller_time=ctime,
                                           contacts_agent_obstacle=report.agent_obstacle,
                                           contacts_agent_agent=report.agent_agent,
-                                          done=self._k >= self.n_steps)
+                                          done=self._k >= self.n_steps, safety=sinfo)
 
     def stop(self, termination: str, message: str) -> None:
         """Record why the run ended early (``interrupted``, ``error``); no more steps."""

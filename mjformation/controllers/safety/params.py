@@ -39,6 +39,13 @@ class SafetyFilterParams:
         (), unit="units", doc="optional ((xmin, ymin[, zmin]), (xmax, ymax[, zmax])) the "
         "agents' surfaces stay inside; () for none")
     slack_weight: float = param(1e3, doc="linear weight of the barrier slacks when relaxed")
+    all_pairs_max_agents: int = param(20, doc="up to this many agents every pair owns rows; "
+                                      "above, the pairs within twice the pair range (rebuilt "
+                                      "when a pair comes closer that it does not hold)")
+    active_set_passes: int = param(8, doc="passes of the exact active-set solve before OSQP")
+    max_iter: int = param(1000, unit="iterations", doc="OSQP's cap per phase")
+    backup_solver: bool = param(True, doc="solve a stalled QP once with Clarabel (if "
+                                "installed)")
 
 
 def check_safety_params(p: SafetyFilterParams) -> None:
@@ -47,6 +54,7 @@ def check_safety_params(p: SafetyFilterParams) -> None:
     check_positive(p, "agent_margin", "obstacle_margin", "backoff", allow_zero=True)
     check_integer(p, 0, "max_obstacles_per_agent")
     check_integer(p, 3, "speed_polygon_sides")
+    check_integer(p, 1, "all_pairs_max_agents", "active_set_passes", "max_iter")
     if p.filter not in FILTERS:
         raise ParamError("filter", f"must be one of {', '.join(FILTERS)}, got {p.filter!r}")
     if p.speed_limit not in SPEED_LIMITS:
