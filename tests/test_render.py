@@ -51,21 +51,21 @@ def make_scene(camera: str = "top", quality: str = "fast", trail: int = 5, dim: 
     return scenario, scene, start
 
 
-def recorder(scenario, scene):
+def recorder(scenario, scene, **kwargs):
     from mjformation.render.video import VideoRecorder
 
-    return VideoRecorder(scene.model, scene, scenario.render, dt_frame=0.1)
+    return VideoRecorder(scene.model, scene, scenario.render, dt_frame=0.1, **kwargs)
 
 
 @pytest.mark.render
 def test_top_frame_shows_each_agent_in_its_colour():
     scenario, scene, start = make_scene()
     data = mujoco.MjData(scene.model)
-    with recorder(scenario, scene) as rec:
+    with recorder(scenario, scene, framing="scene") as rec:
         frame = rec.capture(data, start + 0.3, start.mean(0))
     assert frame.shape == (H, W, 3) and frame.dtype == np.uint8
     assert frame.std() > 5.0 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 20
-    # orthographic top camera: world (x, y) -> pixel through the fitted extent
+    # the scene's orthographic top camera: world (x, y) -> pixel through the fitted extent
     model = scene.model
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "top")
     height_units = model.cam_fovy[cam]

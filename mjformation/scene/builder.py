@@ -27,7 +27,10 @@ MuJoCo geom (type, size, pos, euler [deg], mesh). Static ones go in the worldbod
 
 Rendering: a checker floor (plane, infinite), a headlight and one directional light, cameras
 ``top`` (orthographic, straight down, fits the scene extent) and ``perspective`` (oblique,
-looking at the extent's centre). The ``follow`` view is an mjvCamera in the renderer. Quality
+looking at the extent's centre), used by the video's ``framing="scene"``; by default the
+video's camera follows the team (:mod:`mjformation.render.framing`), so the floor's checker
+square (``Scene.floor_tile``) is sized to the team, about 6 across its view, and the slot
+markers are half an agent radius. The ``follow`` view is an mjvCamera in the renderer. Quality
 ``fast`` disables shadows, reflections and multisampling (much faster with a software GL);
 ``pretty`` keeps them.
 """
@@ -52,8 +55,8 @@ AXES = ("x", "y", "z")
 AGENT_CONTYPE, AGENT_CONAFFINITY = 1, 1
 OBSTACLE_CONTYPE, OBSTACLE_CONAFFINITY = 2, 1
 OBSTACLE_RGBA = (0.42, 0.45, 0.52, 1.0)
-MARKER_ALPHA = 0.35
-MARKER_SCALE = 0.35  # marker radius / agent radius
+MARKER_ALPHA = 0.5
+MARKER_SCALE = 0.5  # marker radius / agent radius
 CAMERA_NAMES = ("top", "perspective")
 PERSPECTIVE_FOVY = 45.0  # [deg]
 PERSPECTIVE_ELEVATION = 55.0  # [deg] above the horizon
@@ -75,7 +78,8 @@ class Scene:
     moving_mocap_ids: (M,) mocap rows of the moving obstacles, moving_obstacle_index (M,),
     moving_pos0 (M, 3) [units], moving_velocity (M, 3) [units/s];
     camera_names: fixed cameras; extent: (2, 2) [[xmin, ymin], [xmax, ymax]] the cameras fit;
-    colors: (N, 4) agent RGBA; quality: ``fast`` or ``pretty``.
+    colors: (N, 4) agent RGBA; quality: ``fast`` or ``pretty``; floor_z: the floor's height
+    [units]; floor_tile: the side of one floor checker square [units].
     """
 
     root: mjcf.RootElement
@@ -100,6 +104,8 @@ class Scene:
     extent: np.ndarray
     colors: np.ndarray
     quality: str
+    floor_z: float = 0.0
+    floor_tile: float = 1.0
 
     def to_world(self, p: np.ndarray) -> np.ndarray:
         """(..., 3) world points of (..., d) scene points (2-D: z = agent_z)."""
@@ -279,7 +285,10 @@ def build_scene(scenario: Scenario, obstacles: Sequence[Any],
     visual.map.zfar = 60.0
 
     # --- floor, lights, cameras -----------------------------------------------------------
-    tile = _nice_step(span)
+    # about 6 squares across the team's view (the video's camera follows the team)
+    team_span = float(np.ptp(start[:, :2], axis=0).max()) if n else 0.0
+    view = min(span, max(1.5 * team_span, 30.0 * radius))
+    tile = _nice_step(20.0 * view / 6.0)
     root.asset.add("texture", name="floor_checker", type="2d", builtin="checker",
                    width=128, height=128, rgb1=[0.93, 0.93, 0.94], rgb2=[0.84, 0.85, 0.87])
     root.asset.add("material", name="floor", texture="floor_checker", texuniform=True,
@@ -396,6 +405,7 @@ def build_scene(scenario: Scenario, obstacles: Sequence[Any],
         moving_pos0=np.array([m[2] for m in moving], float).reshape(-1, 3),
         moving_velocity=np.array([m[3] for m in moving], float).reshape(-1, 3),
         camera_names=CAMERA_NAMES, extent=box, colors=colors, quality=render.quality,
+        floor_z=float(floor_z), floor_tile=float(tile),
     )
 
 
