@@ -149,7 +149,9 @@ class MujocoPlant(Plant):
         return self.data.qpos[self.qpos_adr].copy(), self.data.qvel[self.qvel_adr].copy()
 
     def _warning_counts(self) -> np.ndarray:
-        return np.array([w.number for w in self.data.warning])
+        """(mjNWARNING,) how often each MuJoCo warning fired (one array view, copied; a
+        Python loop over ``data.warning`` costs ~200 us a step)."""
+        return self.data.warning.number.copy()
 
     def _contacts(self) -> tuple[bool, bool]:
         ncon = self.data.ncon
