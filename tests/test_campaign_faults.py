@@ -125,17 +125,19 @@ def test_sigkill_of_the_parent_kills_the_local_workers(tmp_path):
             pass
 
 
-def test_sigint_of_the_parent_stops_the_pool(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_or_sigterm_of_the_parent_stops_the_pool(tmp_path, signum):
     proc = _start_local_compare(tmp_path / "out")
     try:
         kids = _workers_started(proc)
         time.sleep(3)
-        os.kill(proc.pid, signal.SIGINT)  # the parent only: it terminates its workers
+        os.kill(proc.pid, signum)  # the parent only: it terminates its workers
         _, err = proc.communicate(timeout=60)
-        assert proc.returncode == 130, err.decode()
+        assert proc.returncode == 128 + signum, err.decode()
         assert "Traceback" not in err.decode() and "--resume" in err.decode()
         assert not _gone(kids, timeout=5)
-        assert json.loads((tmp_path / "out" / "summary.json").read_text())["interrupted"]
+        summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+        assert summary["interrupted"] and summary["signal"] == signal.Signals(signum).name
     finally:
         try:
             os.killpg(proc.pid, signal.SIGKILL)

@@ -25,13 +25,16 @@ from mjformation.campaign.files import check_out_folder, make_dir, write_campaig
 from mjformation.campaign.spec import RunSpec
 from mjformation.campaign.store import ResultStore
 from mjformation.core.errors import ScenarioError
+from mjformation.outputs.guard import exit_code, signal_name
 
 
 @dataclass
 class CampaignResult:
     """records: one per spec that has a record (in spec order); ran: how many ran now;
     skipped: already in the store; lost: runs whose worker died (no record, re-run on resume);
-    interrupted: stopped by Ctrl-C; quarantined: unreadable records moved aside (re-run)."""
+    interrupted: stopped by Ctrl-C (or SIGTERM / SIGHUP inside ``signals_as_interrupts``: then
+    ``interrupt`` names the signal, ``interrupt_code`` is 128 + its number); quarantined:
+    unreadable records moved aside (re-run)."""
 
     root: Path
     specs: list[RunSpec]
@@ -40,6 +43,8 @@ class CampaignResult:
     skipped: int = 0
     lost: list[str] = field(default_factory=list)
     interrupted: bool = False
+    interrupt: str = ""
+    interrupt_code: int = 130
     quarantined: list[str] = field(default_factory=list)
 
     @property
@@ -105,8 +110,9 @@ def run_campaign(specs: Sequence[RunSpec], root: str | Path, executor: str = "lo
                     bar.set_postfix(done=result.ran, failed=failed, lost=len(result.lost),
                                     running=ex.running, refresh=False)
                     bar.update(1)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         result.interrupted = True
+        result.interrupt, result.interrupt_code = signal_name(exc), exit_code(exc)
     finally:
         if bar is not None:
             bar.close()
@@ -116,7 +122,7 @@ def run_campaign(specs: Sequence[RunSpec], root: str | Path, executor: str = "lo
     write_text(root / "summary.json", json.dumps({
         "runs": len(specs), "recorded": len(result.records), "ran_now": result.ran,
         "skipped": result.skipped, "failed": [r["key"] for r in result.failures],
-        "lost": result.lost, "interrupted": result.interrupted,
+        "lost": result.lost, "interrupted": result.interrupted, "signal": result.interrupt,
         "quarantined": result.quarantined,
         "wall_time_s": time.perf_counter() - t0}, indent=1))
     return result

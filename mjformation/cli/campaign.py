@@ -34,6 +34,7 @@ from mjformation.campaign.tables import flatten, lookup, write_tables
 from mjformation.controllers.safety import FILTERS
 from mjformation.core.errors import ScenarioError
 from mjformation.core.validation import name_from_stem
+from mjformation.outputs.guard import signals_as_interrupts
 
 
 def _positive_int(text: str) -> int:
@@ -124,15 +125,22 @@ def _report(result, out: Path, files) -> int:
         print(f"  {len(result.lost)} runs lost with their worker; --resume runs them",
               file=sys.stderr)
     if result.interrupted:
-        print("mjformation: interrupted; finished runs are kept, --resume runs the rest",
-              file=sys.stderr)
-        return 130
+        print(f"mjformation: interrupted ({result.interrupt}); finished runs are kept, "
+              "--resume runs the rest", file=sys.stderr)
+        return result.interrupt_code
     return 1 if (result.failures or result.lost) else 0
 
 
 def _overrides(args) -> list[str]:
     extra = [f"safety.filter={args.safety}"] if args.safety else []
     return list(args.overrides) + extra
+
+
+def _run(specs, out: Path, args, seed: int):
+    """The campaign, with SIGTERM and SIGHUP stopping it like Ctrl-C (exit 143 / 129)."""
+    with signals_as_interrupts():
+        return run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
+                            seed, progress=not args.quiet)
 
 
 def _check(args) -> None:
@@ -154,8 +162,7 @@ def cmd_compare(args) -> int:
                           args.video, _overrides(args), seeds=args.seeds)
     validate_specs(specs)
     out = Path(args.out or f"results/compare-{args.preset}")
-    result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
-                          args.seed or 0, progress=not args.quiet)
+    result = _run(specs, out, args, args.seed or 0)
     files = write_compare(result.records, out, args.preset) if result.records else []
     add_owned_files(out, files)
     _print_results(out)
@@ -169,8 +176,7 @@ def cmd_sweep(args) -> int:
     specs = grid_specs(scenario, grid, [args.controller], [args.plant], _overrides(args))
     validate_specs(specs)
     out = Path(args.out or f"results/sweep-{name_from_stem(Path(scenario).stem)}")
-    result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
-                          args.seed or 0, progress=not args.quiet)
+    result = _run(specs, out, args, args.seed or 0)
     files = write_sweep(result.records, grid, args.metric, out) if result.records else []
     add_owned_files(out, files)
     _print_results(out)
@@ -193,8 +199,7 @@ def cmd_campaign(args) -> int:
     name = raw.get("name") or name_from_stem(Path(args.file).stem)
     out = Path(args.out or f"results/{name}")
     seed = raw.get("seed", args.seed or 0)
-    result = run_campaign(specs, out, args.executor, args.workers, args.address, args.resume,
-                          seed, progress=not args.quiet)
+    result = _run(specs, out, args, seed)
     rows = [flatten(r) for r in result.records]
     keys = list((raw.get("grid") or {}).keys())
     cols = ["label", *keys, "controller", "plant", "status", "formation_error_mean", "energy",
