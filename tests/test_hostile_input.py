@@ -5,7 +5,6 @@ and ``run`` both call; a few cases go through ``mjformation check`` / ``run`` as
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 from pathlib import Path
@@ -14,7 +13,6 @@ import pytest
 import yaml
 
 from mjformation.cli import main
-from mjformation.controllers import registry
 from mjformation.core.errors import ScenarioError
 from mjformation.core.paths import ASSETS_DIR, EXTRA_ASSETS_ENV
 from mjformation.scenario import yaml_io
@@ -28,15 +26,6 @@ BAD_SCALARS = {"zero": 0, "negative": -1, "nan": NAN, "inf": INF, "huge": 1e308,
                "string": "abc", "list": [1], "mapping": {"a": 1}}
 BAD_VECTORS = {"nan": [NAN, 0.0], "inf": [INF, 0.0], "huge": [1e308, 0.0], "string": "abc",
                "number": 5, "mapping": {"a": 1}, "wrong_dim": [1.0, 2.0, 3.0]}
-
-
-_ENTRY_POINTS = functools.cache(registry._entry_points)
-
-
-@pytest.fixture(autouse=True)
-def _cached_entry_points(monkeypatch):
-    """The registry scans installed entry points on every load (0.15 s); once is enough."""
-    monkeypatch.setattr(registry, "_entry_points", _ENTRY_POINTS)
 
 
 @pytest.fixture(autouse=True)

@@ -18,6 +18,7 @@ the controller (``my_ctrl: {gain: 2}``) is checked against its ``Params`` datacl
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import importlib.metadata
 import importlib.util
@@ -107,7 +108,9 @@ def _check_class(c: object, name: str | None) -> str:
     return key
 
 
+@functools.cache
 def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    """The installed packages' controllers, read once per process (a scan costs ~0.15 s)."""
     return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
