@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import types
 
 import mujoco
@@ -210,3 +211,106 @@ def test_plot_run_writes_both_pngs(tmp_path, dim):
     for p in paths:
         img = matplotlib.image.imread(p)
         assert img.shape[0] > 300 and img.shape[1] > 300 and img.std() > 0.05
+
+
+def test_formation_links_follow_the_slot_geometry():
+    from mjformation.render.overlays import formation_links
+
+    angles = 2 * np.pi * np.arange(5) / 5
+    circle = np.column_stack([np.cos(angles), np.sin(angles)])
+    assert sorted(formation_links(circle)) == [(0, 1), (0, 4), (1, 2), (2, 3), (3, 4)]
+    grid = np.array([[x, y] for y in range(3) for x in range(3)], float)  # 3 x 3, row-major
+    links = formation_links(grid)
+    assert len(links) == 12 and (0, 1) in links and (0, 3) in links and (0, 4) not in links
+    line = np.column_stack([np.arange(4.0), np.zeros(4)])
+    assert formation_links(line) == [(0, 1), (1, 2), (2, 3)]
+    cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    assert len(formation_links(cube)) == 12
+    dup = np.vstack([line, line[:1]])  # a fifth slot on top of the first
+    assert formation_links(dup) == [(0, 1), (1, 2), (2, 3)]
+    assert formation_links(np.zeros((1, 2))) == []
+
+
+def test_nice_length():
+    from mjformation.render.overlays import nice_length
+
+    assert [nice_length(x) for x in (0.37, 1.0, 3.9, 7.2, 140.0)] == [0.2, 1.0, 2.0, 5.0,
+                                                                        100.0]
+
+
+@pytest.mark.render
+def test_action_framing_fits_the_team_with_a_minimum_agent_size():
+    from mjformation.render.framing import MIN_AGENT_PX
+
+    scenario, scene, start = make_scene(trail=0)
+    data = mujoco.MjData(scene.model)
+    with recorder(scenario, scene) as rec:  # default framing: the action
+        frame = rec.capture(data, start, start.mean(0))
+        lookat, height = rec.view
+    radius = 0.6
+    assert H * 2 * radius / height >= MIN_AGENT_PX - 1e-9  # agents at least that many px
+    px = W / 2 + (start[:, 0] - lookat[0]) / height * H
+    py = H / 2 - (start[:, 1] - lookat[1]) / height * H
+    assert np.all((px > 0) & (px < W) & (py > 0) & (py < H))
+    palette = agent_colors(3)[:, :3]
+    for i in range(3):
+        rgb = frame[int(round(py[i])), int(round(px[i]))].astype(float)
+        scores = palette @ (rgb / np.linalg.norm(rgb)) / np.linalg.norm(palette, axis=1)
+        assert np.argmax(scores) == i, (i, rgb)
+
+
+@pytest.mark.render
+def test_reference_path_centre_legend_and_scale_bar_are_drawn():
+    scenario, scene, start = make_scene(trail=0)
+    big = dataclasses.replace(scenario.render, width=640, height=480)
+    scenario = dataclasses.replace(scenario, render=big)
+    scene = build_scene(scenario, [o for c in scenario.obstacles
+                                   for o in from_config(c, 2)], start)
+    data = mujoco.MjData(scene.model)
+    path = np.column_stack([np.linspace(-2.0, 8.0, 50), np.full(50, -1.0)])
+    frames = {}
+    for key, kwargs in {"plain": dict(legend=False, scale_bar=False),
+                        "path": dict(legend=False, scale_bar=False, reference_path=path),
+                        "all": dict(reference_path=path)}.items():
+        with recorder(scenario, scene, **kwargs) as rec:
+            frames[key] = rec.draw(data, start, start.mean(0)).astype(int)
+            ngeom = rec._renderer.scene.ngeom
+        frames[key + "_ngeom"] = ngeom
+    assert frames["path_ngeom"] > frames["plain_ngeom"]  # the dashes
+    assert np.any(frames["path"] != frames["plain"])
+    corner_l = (slice(480 - 60, 480), slice(0, 100))
+    corner_r = (slice(480 - 40, 480), slice(640 - 100, 640))
+    assert np.abs(frames["all"][corner_l] - frames["path"][corner_l]).mean() > 10  # legend
+    assert np.abs(frames["all"][corner_r] - frames["path"][corner_r]).mean() > 3  # scale bar
+    with pytest.raises(ValueError):
+        recorder(scenario, scene, reference_path=np.zeros((4, 3)))
+
+
+@pytest.mark.render
+def test_3d_views_get_drop_lines_and_shadows():
+    scenario, scene, start = make_scene("perspective", dim=3, trail=0)
+    data = mujoco.MjData(scene.model)
+    with recorder(scenario, scene) as rec:
+        rec.draw(data, start, start.mean(0))
+        n3 = rec._renderer.scene.ngeom
+    scenario2, scene2, start2 = make_scene("perspective", dim=2, trail=0)
+    with recorder(scenario2, scene2) as rec:
+        rec.draw(mujoco.MjData(scene2.model), start2, start2.mean(0))
+        n2 = rec._renderer.scene.ngeom
+    # 3 drop lines + 3 agent shadows + 1 obstacle shadow + the centre cross's z arm
+    assert n3 - scene.model.ngeom == n2 - scene2.model.ngeom + 8
+
+
+def test_metrics_plot_marks_mode_switches_and_3d_top_view_has_a_side_view(tmp_path):
+    import matplotlib.image
+
+    from mjformation.render.plots import mode_switches, plot_metrics, plot_top_view
+
+    traj = synthetic_traj(3)
+    T = len(traj.t) - 1
+    traj.modes = np.array(["a"] * 10 + ["b"] * 10 + ["a"] * (T + 1 - 20))
+    assert mode_switches(traj) == [(traj.t[10], "b"), (traj.t[20], "a")]
+    plot_metrics(traj, tmp_path / "m.png")
+    top3 = matplotlib.image.imread(plot_top_view(traj, [], tmp_path / "t3.png"))
+    top2 = matplotlib.image.imread(plot_top_view(synthetic_traj(2), [], tmp_path / "t2.png"))
+    assert top3.shape[0] > 1.3 * top2.shape[0]  # the side view below the top view

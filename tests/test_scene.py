@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -254,3 +256,20 @@ def test_top_camera_frames_the_extent():
         assert height >= size[1] - 1e-9 and height * 640 / 480 >= size[0] - 1e-9
         np.testing.assert_allclose(m.cam_mat0[c].reshape(3, 3)[:, 2], [0, 0, 1], atol=1e-12)
     assert np.all(scene2.extent[0] <= box[0]) and np.all(scene2.extent[1] >= box[1])
+
+
+def test_floor_square_and_height_for_the_video():
+    """The floor checker square is a 1-2-5 length sized to the team; floor_z is the plane's."""
+    for dim in (2, 3):
+        sc = Scenario(name="floor", source="<test>", sim=SimConfig(),
+                      agents=AgentsConfig(count=3, dim=dim, radius=0.5),
+                      formation=FormationConfig(), reference=ReferenceConfig(), obstacles=(),
+                      controller="lqr", controller_params={}, render=RenderConfig())
+        start = np.zeros((3, dim))
+        start[:, 0] = [0.0, 4.0, 8.0]
+        scene = build_scene(sc, [], start)
+        mantissa = scene.floor_tile / 10.0 ** math.floor(math.log10(scene.floor_tile))
+        assert min(abs(mantissa - m) for m in (1.0, 2.0, 5.0)) < 1e-9
+        assert 0.5 <= scene.floor_tile <= 5.0
+        floor = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        assert scene.floor_z == pytest.approx(scene.model.geom_pos[floor, 2])
