@@ -10,6 +10,14 @@ Thesis definitions (one stacked norm over all agents, positions only; T control 
                      error with both centroids removed: how far the *shape* is from the slots'
                      wherever the group is (the slot-tracking error above also counts a
                      formation carried off its reference, e.g. by the H-inf paper's drift).
+Status: ``status`` is the worst of ``status_flags`` in the order failed > contact > stalled >
+solver-fallback > ok (:data:`STATUSES`): ``failed`` the run stopped early (physics error,
+exception, Ctrl-C); ``contact`` MuJoCo reported an agent touching an obstacle or another agent,
+or a sampled clearance is below -``PENETRATION_TOL`` (the linear plant has no contacts);
+``stalled`` the formation fell behind its reference and stopped: over the last quarter of the
+run the reference centre moved by D, the agents' centroid by less than D / 2 and the formation
+error grew by more than D / 2, ending above ``STALL_ERROR`` [units] (a deadlock; a steady
+tracking offset is not a stall); ``solver-fallback`` some step's command is the controller's fallback.
 Safety: min_obstacle_clearance = min over k, i, obstacles of signed surface distance minus the
 agent radius (negative = penetration); min_agent_distance = min over k, i < j of
 ||p_i - p_j|| - 2 radius. Contacts: number of control steps in which any physics substep had
@@ -26,6 +34,11 @@ import numpy as np
 
 from mjformation.core.trajectory import Trajectory
 from mjformation.core.types import FALLBACK, RELAXED
+
+#: run statuses, most severe first (``metrics["status"]`` is the first that applies)
+STATUSES = ("failed", "contact", "stalled", "solver-fallback", "ok")
+PENETRATION_TOL = 1e-6  # [units] a sampled clearance below -this is a contact
+STALL_ERROR = 1.0  # [units] a formation error below this is never a stall
 
 
 def formation_error_series(traj: Trajectory) -> np.ndarray:
@@ -153,21 +166,35 @@ def compute_metrics(traj: Trajectory, obstacles: Sequence, radius: float, *,
     }
     if getattr(traj, "safety_filter", False):
         out["safety_filter"] = safety_filter_metrics(traj)
+    out["status_flags"] = status_flags(traj, out, e)
+    out["status"] = next(s for s in STATUSES if s in out["status_flags"] or s == "ok")
     return out
 
 
-def safety_filter_metrics(traj: Trajectory) -> dict[str, Any]:
-    """The filter's summary: interventions (steps where u != u_nom), mean and max
-    |u - u_nom|_2 over the steps [command units], relaxed and fallback steps, max slack,
-    median filter CPU time [s]."""
+def status_flags(traj: Trajectory, metrics: dict[str, Any], e: np.ndarray) -> list[str]:
+    """Every non-ok status that applies to the run (module docstring), worst first."""
+    flags = []
+    if traj.termination != "completed":
+        flags.append("failed")
+    clearances = [c for c in (metrics["min_obstacle_clearance"], metrics["min_agent_distance"])
+                  if c is not None]
+    if metrics["contacts"]["agent_obstacle"] or metrics["contacts"]["agent_agent"] or \
+            any(c < -PENETRATION_TOL for c in clearances):
+        flags.append("contact")
+    if _stalled(traj, e):
+        flags.append("stalled")
+    if metrics["solver"]["fallbacks"]:
+        flags.append("solver-fallback")
+    return flags
+
+
+def _stalled(traj: Trajectory, e: np.ndarray) -> bool:
+    """The formation fell behind a moving reference and stopped (see the module docstring)."""
     T = traj.steps
-    corr = np.asarray(traj.safety_correction, float)
-    return {
-        "interventions": int(np.sum(traj.safety_intervened)),
-        "mean_correction": float(corr.mean()) if T else 0.0,
-        "max_correction": float(corr.max()) if T else 0.0,
-        "relaxed_steps": int(np.sum(traj.safety_relaxed)),
-        "fallback_steps": int(np.sum(traj.safety_fallback)),
-        "max_slack": float(np.max(traj.safety_slack)) if T else 0.0,
-        "median_time_s": float(np.median(traj.safety_time)) if T else 0.0,
-    }
+    if T < 8 or e[-1] <= STALL_ERROR:
+        return False
+    k = (3 * T) // 4
+    reference = float(np.linalg.norm(traj.ref_positions[-1].mean(0)
+                                     - traj.ref_positions[k].mean(0)))
+    agents = float(np.linalg.norm(traj.positions[-1].mean(0) - traj.positions[k].mean(0)))
+    return bool(reference > 0 and e[-1] - e[k] > 0.5 * reference and agents < 0.5 * reference)

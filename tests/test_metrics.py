@@ -97,3 +97,49 @@ def test_moving_obstacle_clearance_follows_the_obstacle():
     ob = Sphere(name="s", center=np.array([0.0, 3.0]), radius=1.0, velocity=np.array([0, -2.0]))
     m = compute_metrics(traj, [ob], radius=0.25)
     assert m["min_obstacle_clearance"] == pytest.approx(-1.25)
+
+
+def _line_run(T=40, dt=0.5, agent_speed=1.0, ref_speed=1.0, stop_at=None, **changes):
+    """One agent in 2-D following a reference along x; it stops at step ``stop_at``."""
+    t = np.arange(T + 1) * dt
+    ref = np.stack([ref_speed * t, np.zeros_like(t)], axis=1)[:, None, :]
+    x = agent_speed * t if stop_at is None else np.minimum(t, stop_at * dt) * agent_speed
+    pos = np.stack([x, np.zeros_like(t)], axis=1)[:, None, :]
+    fields = dict(
+        dt=dt, t=t, positions=pos, velocities=np.zeros_like(pos), ref_positions=ref,
+        ref_velocities=np.zeros_like(pos), centre=ref[:, 0], offsets=np.zeros_like(pos),
+        commands=np.zeros((T, 1, 2)), status=np.full(T, "solved"), iterations=np.zeros(T),
+        solve_time=np.zeros(T), slack=np.zeros(T), violation=np.zeros(T),
+        fallback=np.zeros(T, bool), controller_time=np.zeros(T),
+        contacts_agent_obstacle=np.zeros(T, int), contacts_agent_agent=np.zeros(T, int),
+        modes=np.full(T + 1, ""), active=np.ones((T + 1, 1), bool))
+    fields.update(changes)
+    return Trajectory(**fields)
+
+
+def test_a_clean_run_is_ok():
+    m = compute_metrics(_line_run(), [], 0.5)
+    assert m["status"] == "ok" and m["status_flags"] == []
+
+
+def test_a_formation_stopped_behind_its_reference_is_stalled():
+    m = compute_metrics(_line_run(stop_at=10), [], 0.5)
+    assert m["status"] == "stalled"
+    # a steady offset that keeps moving is not a stall
+    steady = _line_run(ref_speed=1.0)
+    steady.positions[:, 0, 0] -= 3.0
+    assert compute_metrics(steady, [], 0.5)["status"] == "ok"
+
+
+def test_contacts_penetration_fallbacks_and_failures_are_flagged():
+    T = 40
+    touched = _line_run(contacts_agent_obstacle=np.r_[np.zeros(T - 1, int), 2])
+    assert compute_metrics(touched, [], 0.5)["status"] == "contact"
+    inside = compute_metrics(_line_run(), [Sphere(name="s", center=np.array([5.0, 0.0]),
+                                                  radius=1.0)], 0.5)
+    assert inside["min_obstacle_clearance"] < 0 and inside["status"] == "contact"
+    fb = _line_run(fallback=np.r_[np.zeros(T - 1, bool), True])
+    assert compute_metrics(fb, [], 0.5)["status"] == "solver-fallback"
+    failed = _line_run(stop_at=10, termination="physics_error")
+    m = compute_metrics(failed, [], 0.5)
+    assert m["status"] == "failed" and m["status_flags"] == ["failed", "stalled"]

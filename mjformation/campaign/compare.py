@@ -23,6 +23,7 @@ from mjformation.campaign.grid import resolve_scenario
 from mjformation.campaign.spec import RunSpec
 from mjformation.campaign.tables import bar_charts, flatten, write_tables
 from mjformation.campaign.thesis_results import RANDOM_ROWS, THESIS, THESIS_TEXT_DRAWS
+from mjformation.metrics import STATUSES
 
 TRAJECTORIES = ("straight", "wave", "shifting_wave")
 OBSTACLE_SETS = ("none", "one", "many")
@@ -115,7 +116,7 @@ AGGREGATED = ("time_s", "formation_error_mean", "formation_error_final", "distan
 def aggregate_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (trajectory, obstacles, row): the mean over its seeds (``n_seeds``, with
     ``distance_std`` and ``energy_std``); time is the median; clearances the minimum;
-    contacts the maximum; status ``ok`` only if every seed's run was."""
+    contacts the maximum; status the worst over the seeds (``ok`` only if every seed's is)."""
 
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
@@ -125,7 +126,9 @@ def aggregate_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         agg = dict(members[0])
         agg.pop("seed", None)
         agg["n_seeds"] = len(members)
-        agg["status"] = "ok" if all(m.get("status") == "ok" for m in members) else "failed"
+        # the worst outcome over the seeds
+        agg["status"] = min((m.get("status") or "failed" for m in members),
+                            key=lambda s: STATUSES.index(s) if s in STATUSES else 0)
         for col in AGGREGATED:
             vals = [m.get(col) for m in members if m.get(col) is not None]
             if not vals:
@@ -195,7 +198,7 @@ def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list
     cols = THESIS_COLUMNS if preset == "thesis" else TABLE_COLUMNS
     files = write_tables(rows, out, cols, title=f"mjformation compare --preset {preset}")
     for obs in OBSTACLE_SETS:
-        sub = [r for r in rows if r.get("obstacles") == obs and r.get("status") == "ok"]
+        sub = [r for r in rows if r.get("obstacles") == obs and r.get("status") != "failed"]
         if sub:
             files += bar_charts(sub, out, "trajectory", "row",
                                 [("time_s", "time [s]"),

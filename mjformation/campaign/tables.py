@@ -48,8 +48,9 @@ def flatten(record: dict[str, Any], extra: Iterable[str] = ()) -> dict[str, Any]
     row["controller"] = row.get("controller") or spec.get("controller") or \
         record.get("metrics", {}).get("controller", "")
     row["plant"] = spec.get("plant") or record.get("metrics", {}).get("plant", "")
-    row["status"] = record.get("status")
     m = record.get("metrics")
+    # the run's outcome (ok, contact, stalled, solver-fallback, failed), not only whether it ran
+    row["status"] = (m or {}).get("status", "ok") if record.get("status") == "ok" else "failed"
     for name, get in METRIC_COLUMNS:
         try:
             row[name] = get(m) if m else None
