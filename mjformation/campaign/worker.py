@@ -40,7 +40,9 @@ def execute_spec(spec_dict: dict[str, Any], run_dir: str | None = None) -> dict[
         sc = load_scenario(spec.scenario, overrides)
         out = Path(run_dir) / spec.key if (run_dir and spec.video) else None
         try:
-            result = run(sc, out=out, video=spec.video, plots=spec.video)
+            # the campaign owns run_dir/<key>: a rerun (--resume) replaces its own folder
+            result = run(sc, out=out, video=spec.video, plots=spec.video, overwrite=True,
+                         checkpoint_every=0)
         except PhysicsError as exc:  # keep the partial run's metrics
             result = exc.result
         traj = result.trajectory
