@@ -12,11 +12,13 @@ from typing import Any
 from mjformation.core.gl_env import default_gl_env
 from mjformation.render.gl import check_gl
 
-__all__ = ["VideoRecorder", "agent_colors", "check_gl", "default_gl_env", "plot_run"]
+__all__ = ["VideoRecorder", "agent_colors", "check_gl", "default_gl_env", "formation_links",
+           "plot_run"]
 
 _LAZY = {
     "VideoRecorder": "mjformation.render.video",
     "plot_run": "mjformation.render.plots",
+    "formation_links": "mjformation.render.overlays",
     "agent_colors": "mjformation.scene.palette",
 }
 
