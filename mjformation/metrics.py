@@ -17,7 +17,8 @@ or a sampled clearance is below -``PENETRATION_TOL`` (the linear plant has no co
 ``stalled`` the formation fell behind its reference and stopped: over the last quarter of the
 run the reference centre moved by D, the agents' centroid by less than D / 2 and the formation
 error grew by more than D / 2, ending above ``STALL_ERROR`` [units] (a deadlock; a steady
-tracking offset is not a stall); ``solver-fallback`` some step's command is the controller's fallback.
+tracking offset is not a stall); ``solver-fallback`` some step's command is the controller's
+fallback.
 Safety: min_obstacle_clearance = min over k, i, obstacles of signed surface distance minus the
 agent radius (negative = penetration); min_agent_distance = min over k, i < j of
 ||p_i - p_j|| - 2 radius. Contacts: number of control steps in which any physics substep had
@@ -198,3 +199,20 @@ def _stalled(traj: Trajectory, e: np.ndarray) -> bool:
                                      - traj.ref_positions[k].mean(0)))
     agents = float(np.linalg.norm(traj.positions[-1].mean(0) - traj.positions[k].mean(0)))
     return bool(reference > 0 and e[-1] - e[k] > 0.5 * reference and agents < 0.5 * reference)
+
+
+def safety_filter_metrics(traj: Trajectory) -> dict[str, Any]:
+    """The filter's summary: interventions (steps where u != u_nom), mean and max
+    |u - u_nom|_2 over the steps [command units], relaxed and fallback steps, max slack,
+    median filter CPU time [s]."""
+    T = traj.steps
+    corr = np.asarray(traj.safety_correction, float)
+    return {
+        "interventions": int(np.sum(traj.safety_intervened)),
+        "mean_correction": float(corr.mean()) if T else 0.0,
+        "max_correction": float(corr.max()) if T else 0.0,
+        "relaxed_steps": int(np.sum(traj.safety_relaxed)),
+        "fallback_steps": int(np.sum(traj.safety_fallback)),
+        "max_slack": float(np.max(traj.safety_slack)) if T else 0.0,
+        "median_time_s": float(np.median(traj.safety_time)) if T else 0.0,
+    }

@@ -14,7 +14,7 @@ from mjformation.scenario.load import load_scenario_dict
 from .conftest import make_raw
 
 
-def _setup(dim=2, n=1, dt=0.1, max_input=1e9):
+def _setup(dim=2, n=1, dt=0.1, max_input=1e6):
     sc = load_scenario_dict(make_raw(agents={"count": n, "dim": dim, "max_input": max_input,
                                              "initial": {"kind": "circle", "radius": 2.0}},
                                      sim={"control_period": dt}, reference={"kind": "static"}))
