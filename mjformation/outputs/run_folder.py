@@ -26,6 +26,7 @@ from mjformation.core.errors import RenderError
 from mjformation.core.trajectory import Trajectory
 from mjformation.outputs.folder import RunFolder
 from mjformation.outputs.guard import critical, signal_name
+from mjformation.render.overlays import formation_links
 from mjformation.render.plots import plot_run
 from mjformation.render.video import VideoRecorder
 from mjformation.scene.builder import build_scene
@@ -73,21 +74,22 @@ def render_replay(traj: Trajectory, scenario, obstacles: Sequence, path: Path,
     duration = traj.steps * traj.dt
     n_frames = int(math.floor(duration / frame_dt + 1e-9)) + 1
     recorder = VideoRecorder(scene.model, scene, rc, frame_dt)
+    recorder.set_reference_path(traj.centre, traj.t)
     qpos_adr = np.asarray(scene.qpos_adr)
     moving = len(getattr(scene, "moving_mocap_ids", ())) > 0
-    n = traj.n_agents
-    ring = [(i, (i + 1) % n) for i in range(n)] if n > 2 else ([(0, 1)] if n == 2 else [])
     try:
         for f in range(n_frames):
             t = f * frame_dt
             pos, k = hermite(traj, t)
             data.qpos[qpos_adr] = pos
+            data.time = t  # the centre marker reads the time
             if moving:
                 scene.set_moving_obstacles(data, t)
             mujoco.mj_forward(scene.model, data)
             kk = min(int(round(t / traj.dt)), traj.steps)
             mode = str(traj.modes[kk]) if len(traj.modes) else ""
-            links = supervisor.links(mode) if supervisor is not None else ring
+            links = (supervisor.links(mode) if supervisor is not None
+                     else formation_links(traj.offsets[kk]))
             caption = f"{scenario.name} | {controller} | t = {t:6.1f} s"
             if mode:
                 caption += f" | mode: {mode}"

@@ -32,6 +32,7 @@ from mjformation.core.types import Command, ControlSetup, Observation, SolveInfo
 from mjformation.formation.reference import make_reference
 from mjformation.metrics import compute_metrics
 from mjformation.qp.braking import fallback_input
+from mjformation.render.overlays import formation_links
 from mjformation.render.video import VideoRecorder
 from mjformation.scenario.automaton import build_supervisor
 from mjformation.scenario.initial import check_initial_state, initial_state
@@ -304,13 +305,17 @@ class Simulation:
         if self._renderer is None or self._renderer.cfg != cfg:
             self._close_renderer()
             self._renderer = VideoRecorder(self.scene.model, self.scene, cfg, self.dt)
+            times = np.linspace(0.0, sc.sim.duration, 400)
+            self._renderer.set_reference_path(
+                np.array([s.centre for s in self.reference.sample_many(times)]), times)
             self._frame_data = mujoco.MjData(self.scene.model)
         data, obs = self._frame_data, self.observation
         data.qpos[np.asarray(self.scene.qpos_adr)] = obs.positions
         data.time = obs.t
         if self._moving:
             self.scene.set_moving_obstacles(data, obs.t)
-        links = self.supervisor.links(obs.mode) if self.supervisor is not None else ()
+        links = (self.supervisor.links(obs.mode) if self.supervisor is not None
+                 else formation_links(obs.reference.offsets))
         return self._renderer.draw(data, obs.reference.positions, obs.reference.centre,
                                    caption=f"t = {obs.t:.1f} s", links=links).copy()
 
