@@ -23,5 +23,5 @@ obstacles:
   - {kind: box, name: crate0, center: [-8.0, -8.0, 9.0], half_sizes: [1.0, 1.5, 1.0], euler_deg: [0, 0, 30], margin: 0.3}
   - {kind: box, name: crate1, center: [0.0, 0.0, 14.0], half_sizes: [1.2, 1.2, 0.8], euler_deg: [20, 0, 45], margin: 0.3}
   - {kind: mesh, name: rock, file: rock.stl, center: [-2.9, -6.2, 8.6], scale: 0.8, euler_deg: [0, 0, 20], margin: 0.3}
-controller: lqr
+controller: clf_cbf  # avoids the obstacles (lqr ignores them: a run with contacts)
 render: {camera: perspective, width: 640, height: 480, fps: 30, speed: 2.0, quality: fast}

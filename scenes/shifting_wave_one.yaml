@@ -15,5 +15,5 @@ formation: {shape: circle, radius: 8}
 reference: {kind: shifting_wave, time_unit: 0.5}
 obstacles:
   - {kind: cylinder, name: obstacle0, center: [15, 15], radius: 7, height: 2.0, margin: 1.0}
-controller: lqr
+controller: clf_cbf  # avoids the obstacles (lqr ignores them: a run with contacts)
 render: {camera: top, width: 640, height: 480, fps: 30, speed: 4.0, quality: fast}

@@ -2,7 +2,7 @@
 # Consistent time base: one thesis step = 0.5 s = one control period, so the
 # reference velocity is the true derivative. See docs/thesis.md.
 name: straight_many
-description: thesis straight, many obstacles, 5 agents in a circle of radius 7
+description: "thesis straight, many obstacles, 5 agents in a circle of radius 7; every controller deadlocks behind the obstacles here (status stalled: the hard-scenes issue)"
 sim: {timestep: 0.01, control_period: 0.5, steps: 200, seed: 0, plant: mujoco}
 agents:
   count: 5
@@ -19,5 +19,5 @@ obstacles:
   - {kind: cylinder, name: obstacle2, center: [16, -20], radius: 5, height: 2.0, margin: 1.0}
   - {kind: cylinder, name: obstacle3, center: [30, -12], radius: 5, height: 2.0, margin: 1.0}
   - {kind: cylinder, name: obstacle4, center: [15, 15], radius: 7, height: 2.0, margin: 1.0}
-controller: lqr
+controller: clf_cbf  # avoids the obstacles (lqr ignores them: a run with contacts)
 render: {camera: top, width: 640, height: 480, fps: 30, speed: 4.0, quality: fast}

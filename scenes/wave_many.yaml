@@ -19,5 +19,5 @@ obstacles:
   - {kind: cylinder, name: obstacle2, center: [16, -20], radius: 5, height: 2.0, margin: 1.0}
   - {kind: cylinder, name: obstacle3, center: [30, -12], radius: 5, height: 2.0, margin: 1.0}
   - {kind: cylinder, name: obstacle4, center: [15, 15], radius: 7, height: 2.0, margin: 1.0}
-controller: lqr
+controller: clf_cbf  # avoids the obstacles (lqr ignores them: a run with contacts)
 render: {camera: top, width: 640, height: 480, fps: 30, speed: 4.0, quality: fast}

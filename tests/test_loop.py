@@ -112,3 +112,14 @@ def test_lqr_tracks_the_slots(name, bound, plant):
     lag: LQR has no preview of the reference acceleration changes)."""
     m = run(load_scenario(SCENES / f"{name}.yaml"), controller="lqr", plant=plant).metrics
     assert m["formation_error"]["final"] < bound
+
+
+def test_a_run_with_contacts_says_so_on_its_first_line(tmp_path, capsys):
+    """helix_3d's default LQR ignores the obstacles: the summary must not read as a success."""
+    rc = main(["run", "helix_3d", "--controller", "lqr", "--no-video", "--no-plots", "--quiet",
+               "--out", str(tmp_path / "r")])
+    out = capsys.readouterr().out.splitlines()
+    assert rc == 0
+    assert out[0].startswith("STATUS CONTACT: contact in ")
+    assert any("status" in line and "contact" in line for line in out[1:])
+    assert any("s simulated" in line for line in out)

@@ -150,14 +150,40 @@ def cmd_describe(args) -> int:
     return 0
 
 
+def status_line(metrics: dict) -> str:
+    """One line saying why a run is not ``ok`` ("" when it is), for the top of the summary."""
+    status = metrics.get("status", "ok")
+    if status == "ok":
+        return ""
+    why = []
+    for flag in metrics.get("status_flags", [status]):
+        if flag == "failed":
+            why.append(f"stopped early ({metrics['termination']}: {metrics['message']})")
+        elif flag == "contact":
+            c = metrics["contacts"]
+            clr, gap = metrics["min_obstacle_clearance"], metrics["min_agent_distance"]
+            why.append(f"contact in {c['agent_obstacle']} steps with obstacles and "
+                       f"{c['agent_agent']} between agents (min clearance "
+                       f"{'-' if clr is None else f'{clr:.3g}'}, min agent gap "
+                       f"{'-' if gap is None else f'{gap:.3g}'})")
+        elif flag == "stalled":
+            why.append(f"stalled: the formation stopped behind its reference (final formation "
+                       f"error {metrics['formation_error']['final']:.3g})")
+        elif flag == "solver-fallback":
+            why.append(f"{metrics['solver']['fallbacks']} steps used the controller's fallback")
+    return f"STATUS {status.upper()}: " + "; ".join(why)
+
+
 def summary_table(metrics: dict) -> str:
-    """A short human summary of a metrics dict."""
+    """A short human summary of a metrics dict (status first)."""
     fe = metrics["formation_error"]
     ct = metrics["controller_time"]
     clr = metrics["min_obstacle_clearance"]
     gap = metrics["min_agent_distance"]
     rows = [
-        ("steps", f"{metrics['steps']} ({metrics['termination']})"),
+        ("status", metrics.get("status", "ok")),
+        ("steps", f"{metrics['steps']} of {metrics['dt']:g} s = "
+                  f"{metrics['steps'] * metrics['dt']:.4g} s simulated ({metrics['termination']})"),
         ("formation error mean/final", f"{fe['mean']:.4g} / {fe['final']:.4g}"),
         ("energy", f"{metrics['energy']:.4g}"),
         ("distance (thesis)", f"{metrics['distance']:.4g}"),
@@ -245,8 +271,11 @@ def _finish_run(start: Callable, sc) -> int:
                   f"{_kept(partial, None)}", file=sys.stderr)
         return exit_code(exc)
     m = result.metrics
+    line = status_line(m)
+    if line:
+        print(line)
     print(f"{m['scenario']} [{m['controller']}, {m['plant']}] -> {result.out_dir}/ "
-          f"({time.perf_counter() - t0:.1f} s)")
+          f"({time.perf_counter() - t0:.1f} s in all)")
     print(summary_table(m))
     video = m.get("video", {})
     if "error" in video and "video.mp4" not in result.not_written:
