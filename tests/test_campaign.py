@@ -9,11 +9,19 @@ import time
 
 import pytest
 
-from mjformation.campaign.compare import compare_specs
+from mjformation.campaign.compare import compare_specs, sorted_rows, terminal_table
 from mjformation.campaign.grid import grid_specs, load_campaign, parse_grid_args
+from mjformation.campaign.metric_names import (
+    BASE_PREFIXES,
+    default_metric,
+    has_metric,
+    metric_names,
+)
 from mjformation.campaign.runner import run_campaign
 from mjformation.campaign.spec import RunSpec, derive_seed
+from mjformation.campaign.sweep import write_sweep
 from mjformation.campaign.worker import TIMING_KEYS
+from mjformation.cli.main import main
 from mjformation.core.errors import ScenarioError
 
 from .conftest import ROOT, SCENES
@@ -64,7 +72,8 @@ def test_killed_campaign_resumes_without_rerunning(tmp_path):
     grid = {"sim.seed": list(range(8)), "lqr.q": [1.0, 10.0]}
     campaign = tmp_path / "c.yaml"
     campaign.write_text(json.dumps({"base": str(SCENES / "wave_many.yaml"), "seed": 3,
-                                    "plants": ["mujoco"], "grid": grid}))
+                                    "controllers": ["lqr"], "plants": ["mujoco"],
+                                    "grid": grid}))
     out = tmp_path / "killed"
     env = {**os.environ, "MUJOCO_GL": "egl"}
     proc = subprocess.Popen([sys.executable, "-m", "mjformation.cli", "campaign", str(campaign),
@@ -126,7 +135,6 @@ def test_grid_args_and_specs():
 
 def test_sweep_tables_per_metric_do_not_overwrite_each_other(tmp_path):
     """``sweep --resume --metric X`` over a folder adds results_X.* next to results.*."""
-    from mjformation.campaign.sweep import write_sweep
 
     def record(rho, index, applied):
         return {"key": f"k{rho}", "status": "ok",
@@ -166,3 +174,78 @@ def test_thesis_row_overrides_and_the_text_draw():
     assert "187.48" in rows[0]["note"] and "1.000 / 0.950" in rows[0]["note"]
     assert rows[0]["energy_ratio"] == pytest.approx(178.106 / 209.53)  # the stored draw
     assert "note" not in rows[1]
+
+
+SHORT = ["--set", "sim.steps=5", "--executor", "serial", "--quiet"]
+
+
+def _numeric_leaves(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _numeric_leaves(v, f"{prefix}{k}.")
+        elif v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            yield f"{prefix}{k}"
+
+
+@pytest.mark.parametrize("scene, controller, extra", [
+    ("wave_none", "lqr", []), ("wave_none", "lqr", ["--safety", "cbf"]),
+    ("hinf_sweep", "hinf", [])])
+def test_sweep_default_metric_and_the_metric_list_match_metrics_json(tmp_path, capsys, scene,
+                                                                     controller, extra):
+    """The default metric fits the controller (no failing hinf_index on an LQR sweep), the
+    files are named after it, and the known metric names are exactly metrics.json's."""
+    out = tmp_path / "s"
+    assert main(["sweep", scene, "--grid", "sim.seed=1,2", "--out", str(out), *SHORT,
+                 *extra]) == 0
+    metric = default_metric([controller])
+    assert metric == ("hinf_index" if controller == "hinf" else "formation_error.mean")
+    assert (out / "results.md").is_file()
+    assert (out / f"sweep_{metric.replace('.', '_')}.png").is_file()
+    assert metric in capsys.readouterr().out
+    rec = json.loads(next((out / "records").glob("*.json")).read_text())
+    leaves = {p for p in _numeric_leaves(rec["metrics"])
+              if not any(p.startswith(b) for b in BASE_PREFIXES)}
+    assert leaves == set(metric_names(controller, safety=bool(extra)))
+
+
+@pytest.mark.parametrize("metric", ["hinf_index", "formation_eror.mean", "energy.mean"])
+def test_sweep_refuses_a_metric_before_any_run(tmp_path, capsys, metric):
+    """A metric the controller's metrics.json will not have: one line, exit 2, nothing run
+    or written (so no file is named after a typo)."""
+    out = tmp_path / "s"
+    code = main(["sweep", "wave_none", "--grid", "sim.seed=1,2", "--metric", metric,
+                 "--out", str(out), *SHORT])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and metric in err
+    assert not out.exists()
+    assert has_metric("solver.status_counts.analytic", "lqr")
+    assert has_metric("hinf.index_applied", "hinf") and not has_metric("hinf_index", "lqr")
+
+
+def test_compare_prints_a_compact_table_and_explains_the_files(tmp_path, capsys):
+    """compare's terminal table fits 100 columns; results.md keeps every column plus a legend
+    (thesis_energy_z, within_tolerance, the LQR rows); the first run of a worker reports
+    the kernel warm-up apart from its time."""
+    out = tmp_path / "c"
+    assert main(["compare", "--trajectories", "wave", "--obstacles", "none", "one",
+                 "--seeds", "2", "--out", str(out), *SHORT]) == 0
+    printed = capsys.readouterr().out
+    table = printed.split("\n\n")[0]
+    assert "status" in table and "clearance" in table and "thesis_energy_z" not in table
+    assert max(len(line) for line in table.splitlines()) <= 100
+    assert len(table.splitlines()) == 2 + 4 + 3  # header, rule, one line per table row
+    md = (out / "results.md").read_text()
+    for word in ("thesis_energy_z", "within_tolerance", "LQR rows exist only for obstacles",
+                 "compilation"):
+        assert word in md
+    records = [json.loads(p.read_text()) for p in (out / "records").glob("*.json")]
+    assert sum("kernel_warmup_s" in r for r in records) <= 1
+    rows = sorted_rows(records, "thesis")
+    assert all(r["obstacles"] == "none" for r in rows if r["row"] == "LQR")
+    assert any(r.get("energy_std") for r in rows)  # seeded rows: error bars in the charts
+    assert (out / "bars_none_energy.png").is_file()
+    wide = [{"trajectory": "shifting_wave" * 3, "obstacles": "spheres+boxes", "row": "MPC h=10",
+             "status": "solver-fallback", "time_s": 123456.789, "formation_error_mean": 1e-9,
+             "energy": -12345678.9, "min_obstacle_clearance": None}]
+    assert max(len(line) for line in terminal_table(wide).splitlines()) <= 100

@@ -130,7 +130,8 @@ def _run(sc, controller=None, commands=None):
 
 @pytest.mark.parametrize("scene", ["wave_many", "straight_many"])
 def test_lqr_filtered_no_contacts(scene):
-    sc = _with_safety(load_scenario(f"scenes/{scene}.yaml"))
+    # lqr ignores the obstacles: every avoidance here is the filter's
+    sc = _with_safety(load_scenario(f"scenes/{scene}.yaml", ["controller=lqr"]))
     assert sc.controller == "lqr" and sc.sim.plant == "mujoco"
     sim, traj, met = _run(sc)
     assert met["contacts"] == {"agent_obstacle": 0, "agent_agent": 0}
