@@ -1,4 +1,5 @@
-"""Command line: ``mjformation run | check | list | describe | compare | sweep | campaign``.
+"""Command line: ``mjformation run | render | check | list | describe | compare | sweep |
+campaign``.
 
 Bad input (an unusable output location too) is a one-line message and exit code 2 (a
 traceback only with ``--debug``); a run that fails mid-way keeps its outputs, says what
@@ -23,6 +24,8 @@ from mjformation.controllers.registry import UnknownControllerError
 from mjformation.controllers.safety import FILTERS
 from mjformation.core.errors import MjformationError, PhysicsError, RenderError, ScenarioError
 from mjformation.core.paths import add_asset_dirs
+from mjformation.core.version import __version__
+from mjformation.outputs.exports import EXPORTS
 from mjformation.outputs.folder import (
     DEFAULT_CHECKPOINT_EVERY,
     OutputError,
@@ -30,6 +33,8 @@ from mjformation.outputs.folder import (
     default_run_dir,
 )
 from mjformation.outputs.guard import exit_code, signal_name, signals_as_interrupts
+from mjformation.outputs.rerender import CAMERAS, rerender
+from mjformation.outputs.run_folder import output_options
 from mjformation.render.gl import check_gl
 from mjformation.scenario.load import builtin_scenarios, read_yaml
 
@@ -59,7 +64,8 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mjformation", description="Multi-agent formation "
                                      "control with obstacle avoidance in MuJoCo.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"mjformation {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("run", help="run one scenario: metrics, plots and an MP4")
     _scenario_args(p)
@@ -76,8 +82,23 @@ def build_parser() -> argparse.ArgumentParser:
                    "(--out) is DIR from its last checkpoint, bit-identically")
     p.add_argument("--no-video", action="store_true", help="skip the video")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--export", action="append", default=[], choices=EXPORTS,
+                   help="also write csv: trajectory.csv, one row per step and agent")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_common(p)
+
+    p = sub.add_parser("render", help="render a saved run's video again from its "
+                       "trajectory.npz, without re-simulating")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the run folder")
+    p.add_argument("--camera", choices=CAMERAS, help="camera (default: the run's)")
+    p.add_argument("--size", metavar="WxH", help="frame size in pixels, e.g. 640x480")
+    p.add_argument("--speed", type=float, metavar="S", help="simulated seconds per video "
+                   "second (default: the run's)")
+    p.add_argument("--out", metavar="FILE", help="an .mp4 file (default: RUN_DIR/video.mp4, "
+                   "its manifest entry updated)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_common(p)
+    p.error = _one_line_error  # type: ignore[method-assign]
 
     p = sub.add_parser("check", help="validate a scenario file without running it")
     _scenario_args(p)
@@ -93,6 +114,13 @@ def build_parser() -> argparse.ArgumentParser:
     for extra in _EXTRA_COMMANDS:
         extra(sub)
     return parser
+
+
+def _one_line_error(message: str) -> None:
+    """argparse's error as one line (no usage block), exit 2."""
+    print(f"mjformation render: error: {message} (see mjformation render --help)",
+          file=sys.stderr)
+    sys.exit(EXIT_BAD_INPUT)
 
 
 def _overrides(args) -> list[str]:
@@ -118,9 +146,41 @@ def cmd_check(args) -> int:
     # automaton supervisor; zero control steps. What run would reject, check rejects.
     run(sc.replace(sim=dataclasses.replace(sc.sim, steps=0)), video=False, plots=False)
     print(f"ok: {sc.source}: scenario {sc.name!r}, {sc.agents.count} agents in {sc.agents.dim}-D, "
-          f"{len(sc.obstacles)} obstacles, {sc.sim.steps} steps of {sc.sim.control_period} s "
+          f"{_plural(len(sc.obstacles), 'obstacle')}, {sc.sim.steps} steps of "
+          f"{sc.sim.control_period} s "
           f"({sc.sim.substeps} physics substeps), controller {sc.controller}, plant "
           f"{sc.sim.plant}")
+    return 0
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    try:
+        size = (int(w), int(h)) if sep else None
+    except ValueError:
+        size = None
+    if size is None or not (16 <= size[0] <= 8192 and 16 <= size[1] <= 8192):
+        raise ScenarioError("must be WIDTHxHEIGHT in pixels, each 16-8192, e.g. 640x480",
+                            "<cli>", "--size", text)
+    return size
+
+
+def cmd_render(args) -> int:
+    size = _size(args.size) if args.size is not None else None
+    if args.speed is not None and not (args.speed > 0 and args.speed < 1e6):
+        raise ScenarioError("must be a number > 0 (simulated seconds per video second)",
+                            "<cli>", "--speed", args.speed)
+    check_gl()
+    t0 = time.perf_counter()
+    path, frames = rerender(args.run_dir, camera=args.camera, size=size, speed=args.speed,
+                            out=args.out, progress=not args.quiet)
+    dt = time.perf_counter() - t0
+    print(f"{path}: {frames} frames rendered in {dt:.1f} s ({frames / max(dt, 1e-9):.3g} "
+          "frames/s)")
     return 0
 
 
@@ -195,9 +255,13 @@ def summary_table(metrics: dict) -> str:
                                        f"{ct['p95_s'] * 1e3:.3g} ms"),
         ("solver fallbacks/relaxed", f"{metrics['solver']['fallbacks']} / "
                                      f"{metrics['solver']['relaxed']}"),
-        ("wall time", f"{metrics['wall_time_s']:.3g} s (real-time factor "
-                      f"{metrics['real_time_factor'] or 0:.3g})"),
+        ("simulation time", f"{metrics['wall_time_s']:.3g} s (real-time factor "
+                            f"{metrics['real_time_factor'] or 0:.3g})"),
     ]
+    video = metrics.get("video") or {}
+    if isinstance(video.get("render_time_s"), (int, float)):
+        rows.append(("rendering time", f"{video['render_time_s']:.3g} s ({video['frames']} "
+                                       f"frames, {video.get('render_fps') or 0:.3g} frames/s)"))
     for key in ("hinf_index", "rho_min"):
         if key in metrics and isinstance(metrics[key], (int, float)):
             rows.append((key, f"{metrics[key]:.4g}"))
@@ -212,7 +276,8 @@ def cmd_run(args) -> int:
             raise ScenarioError("--resume continues the run with its own scenario, controller, "
                                 "plant and folder; give no scenario or --set/--out", "<cli>",
                                 "--resume", args.resume)
-        with signals_as_interrupts():
+        with signals_as_interrupts(), output_options(progress=not args.quiet,
+                                                     export=args.export):
             return _finish_run(lambda: resume(args.resume, progress=not args.quiet), None)
     if not args.file:
         raise ScenarioError("a scenario file or built-in name is required (or --resume DIR)",
@@ -231,7 +296,8 @@ def cmd_run(args) -> int:
     recipe = {"file": str(source.resolve()) if source.is_file() else sc.source,
               "overrides": _overrides(args),
               "assets": [str(Path(d).expanduser().resolve()) for d in args.assets]}
-    with signals_as_interrupts():
+    with signals_as_interrupts(), output_options(progress=not args.quiet,
+                                                 export=args.export):
         return _finish_run(lambda: run(sc, out=out, video=want_video, progress=not args.quiet,
                                        plots=not args.no_plots, overwrite=args.overwrite,
                                        checkpoint_every=args.checkpoint_every, recipe=recipe),
@@ -275,7 +341,7 @@ def _finish_run(start: Callable, sc) -> int:
     if line:
         print(line)
     print(f"{m['scenario']} [{m['controller']}, {m['plant']}] -> {result.out_dir}/ "
-          f"({time.perf_counter() - t0:.1f} s in all)")
+          f"(total wall time {time.perf_counter() - t0:.1f} s)")
     print(summary_table(m))
     video = m.get("video", {})
     if "error" in video and "video.mp4" not in result.not_written:
@@ -292,8 +358,9 @@ def _finish_run(start: Callable, sc) -> int:
     return 0
 
 
-COMMANDS: dict[str, Callable] = {"run": cmd_run, "check": cmd_check, "list": cmd_list,
-                                 "describe": cmd_describe, **campaign_cli.COMMANDS}
+COMMANDS: dict[str, Callable] = {"run": cmd_run, "render": cmd_render, "check": cmd_check,
+                                 "list": cmd_list, "describe": cmd_describe,
+                                 **campaign_cli.COMMANDS}
 # Sub-commands defined in cli/campaign.py: (add_parser(sub) -> None)
 _EXTRA_COMMANDS: list[Callable] = list(campaign_cli.PARSERS)
 
@@ -307,6 +374,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is None:  # a bare ``mjformation``: the help, not an error
+        parser.print_help()
+        return 0
     debug = getattr(args, "debug", False)
     try:
         return COMMANDS[args.command](args)

@@ -50,8 +50,10 @@ STAGING_SUFFIX = ".partial"
 DEFAULT_CHECKPOINT_EVERY = 50
 #: every name a run folder of this or an earlier version holds (what --overwrite may delete)
 RUN_FILES = frozenset({"metrics.json", "trajectory.npz", "scenario.json", "events.json",
-                       "top_view.png", "metrics.png", "video.mp4", MANIFEST, RUN_INFO,
-                       CHECKPOINT, LOCK, TMP})
+                       "top_view.png", "metrics.png", "video.mp4", "scene.xml",
+                       "trajectory.csv", MANIFEST, RUN_INFO, CHECKPOINT, LOCK, TMP})
+#: the names scene.xml's mesh/texture files take (dm_control: ``<name>-<sha1><ext>``)
+ASSET_NAME = re.compile(r"^[A-Za-z0-9._+-]+-[0-9a-f]{40}\.[A-Za-z0-9]{1,5}$")
 #: errors of the medium (disk full, read-only, quota, I/O): what was written is kept
 MEDIUM_ERRORS = {errno.ENOSPC: "disk full", errno.EROFS: "read-only file system",
                  errno.EDQUOT: "disk quota exceeded", errno.EIO: "I/O error",
@@ -145,8 +147,8 @@ def check_target(target: Path, overwrite: bool = False) -> None:
         if not stat.S_ISDIR(st.st_mode):
             raise OutputError(f"{target}: exists and is not a folder")
         entries = set(os.listdir(target))
-        if entries and not entries <= RUN_FILES:
-            foreign = sorted(entries - RUN_FILES)
+        foreign = sorted(e for e in entries - RUN_FILES if not ASSET_NAME.match(e))
+        if foreign:
             more = ", ..." if len(foreign) > 3 else ""
             raise OutputError(f"{target}: holds files that are not a run's "
                               f"({', '.join(foreign[:3])}{more}); choose another --out")
@@ -363,6 +365,44 @@ class RunFolder:
         """Remove the staging folder (nothing was computed: a set-up error)."""
         self.release()
         shutil.rmtree(self.path, ignore_errors=True)
+
+
+def replace_in_run(target: str | Path, name: str, write: Callable[[Path], Any]) -> Path:
+    """Let ``write(path)`` create ``name`` anew in the finished run folder ``target`` (under a
+    temporary name created without following links, then renamed into place) and update the
+    file's digest in its manifest.json; the file's final path. OutputError if ``target`` is not
+    a run folder."""
+    target = Path(os.path.abspath(os.fspath(target)))
+    st = _lstat(target)
+    if st is None or stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{target}: not a run folder (a real folder holding {MANIFEST})")
+    manifest = read_json(target / MANIFEST)
+    if manifest is None or manifest.get("format") != FORMAT:
+        raise OutputError(f"{target}: not a run folder of this version (no readable {MANIFEST})")
+    tmp = target / f".writing-{name}"
+    if _lstat(tmp) is not None:
+        tmp.unlink()
+    try:
+        _write_new(tmp, b"")
+        write(tmp)
+        os.replace(tmp, target / name)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    files = dict(manifest.get("files") or {})
+    files[name] = {"sha256": sha256_file(target / name), "bytes": (target / name).stat().st_size}
+    manifest["files"] = files
+    not_written = dict(manifest.get("not_written") or {})
+    if not_written.pop(name, None) is not None:
+        manifest["not_written"] = not_written
+        manifest["reasons"] = [r for r in manifest.get("reasons", [])
+                               if not str(r).startswith(f"{name}: ")]
+    mtmp = target / f".writing-{MANIFEST}"
+    if _lstat(mtmp) is not None:
+        mtmp.unlink()
+    _write_new(mtmp, json.dumps(manifest, indent=2).encode())
+    os.replace(mtmp, target / MANIFEST)
+    return target / name
 
 
 def save_uncompressed(traj: Trajectory, path: Path) -> None:

@@ -10,20 +10,24 @@ zero-order hold (the path within a step is a quadratic).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import math
 import os
-from collections.abc import Sequence
+import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
+from tqdm import tqdm
 
 from mjformation.core.errors import RenderError
 from mjformation.core.trajectory import Trajectory
+from mjformation.outputs.exports import write_csv, write_scene
 from mjformation.outputs.folder import RunFolder
 from mjformation.outputs.guard import critical, signal_name
 from mjformation.render.overlays import formation_links
@@ -63,20 +67,49 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+#: what :func:`write_outputs` does when its caller does not say (see :func:`output_options`)
+_OPTIONS: dict[str, Any] = {"progress": False, "export": ()}
+
+
+@contextlib.contextmanager
+def output_options(progress: bool | None = None,
+                   export: Sequence[str] | None = None) -> Iterator[None]:
+    """Defaults of :func:`write_outputs` for the duration (the CLI's ``--quiet`` and
+    ``--export``): ``progress`` a bar while the video renders, ``export`` e.g. ``("csv",)``."""
+    old = dict(_OPTIONS)
+    if progress is not None:
+        _OPTIONS["progress"] = bool(progress)
+    if export is not None:
+        _OPTIONS["export"] = tuple(export)
+    try:
+        yield
+    finally:
+        _OPTIONS.clear()
+        _OPTIONS.update(old)
+
+
+def n_video_frames(traj: Trajectory, rc) -> int:
+    """How many frames :func:`render_replay` renders for ``traj`` with render config ``rc``."""
+    frame_dt = rc.speed / rc.fps
+    return int(math.floor(traj.steps * traj.dt / frame_dt + 1e-9)) + 1
+
+
 def render_replay(traj: Trajectory, scenario, obstacles: Sequence, path: Path,
-                  controller: str = "", supervisor=None) -> int:
-    """Render ``traj`` to an MP4 at ``path``; returns the number of frames."""
+                  controller: str = "", supervisor=None, progress: bool = False) -> int:
+    """Render ``traj`` to an MP4 at ``path`` (``progress``: a bar on stderr); returns the
+    number of frames."""
     rc = scenario.render
     scene = build_scene(scenario, obstacles, initial_positions=traj.positions[0],
                         extent=_extent(traj))
     data = mujoco.MjData(scene.model)
     frame_dt = rc.speed / rc.fps  # simulated seconds per video frame
-    duration = traj.steps * traj.dt
-    n_frames = int(math.floor(duration / frame_dt + 1e-9)) + 1
+    n_frames = n_video_frames(traj, rc)
     recorder = VideoRecorder(scene.model, scene, rc, frame_dt)
     recorder.set_reference_path(traj.centre, traj.t)
     qpos_adr = np.asarray(scene.qpos_adr)
     moving = len(getattr(scene, "moving_mocap_ids", ())) > 0
+    bar = (tqdm(total=n_frames, desc=f"rendering {scenario.name}", unit="frame", leave=False)
+           if progress else None)
     try:
         for f in range(n_frames):
             t = f * frame_dt
@@ -96,7 +129,11 @@ def render_replay(traj: Trajectory, scenario, obstacles: Sequence, path: Path,
             # the follow camera tracks the agents (a drift-driven reference centre may not move)
             recorder.capture(data, traj.ref_positions[kk], pos.mean(axis=0), caption=caption,
                              links=links)
+            if bar is not None:
+                bar.update(1)
     finally:
+        if bar is not None:
+            bar.close()
         frames = recorder.save(path)
     return frames
 
@@ -117,10 +154,13 @@ def scenario_hash(scenario) -> str:
 
 
 def write_outputs(result, scenario, obstacles: Sequence, out: RunFolder | Path, video: bool,
-                  plots: bool = True, supervisor=None) -> list[Path]:
-    """Write the run folder: trajectory, scenario, events and metrics first, then the plots,
-    then the video, then manifest.json, then the rename into place (see
-    :mod:`mjformation.outputs.folder`).
+                  plots: bool = True, supervisor=None, progress: bool | None = None,
+                  export: Sequence[str] | None = None) -> list[Path]:
+    """Write the run folder: trajectory, scenario, events and metrics first, then the scene
+    (scene.xml) and the exports (``export``: ``csv`` for trajectory.csv), then the plots, then
+    the video (``progress``: with a bar), then manifest.json, then the rename into place (see
+    :mod:`mjformation.outputs.folder`). ``progress``/``export`` None: as
+    :func:`output_options` says.
 
     A failing plot or video is reported in metrics and the manifest, not fatal; so is a
     disk-full or read-only error (what was written stays). A signal during the plots or the
@@ -128,6 +168,8 @@ def write_outputs(result, scenario, obstacles: Sequence, out: RunFolder | Path, 
     caller: ``folder.interrupted``. Returns the files in their final place.
     """
     folder = out if isinstance(out, RunFolder) else RunFolder.prepare(out, overwrite=True)
+    progress = _OPTIONS["progress"] if progress is None else progress
+    export = _OPTIONS["export"] if export is None else tuple(export)
     traj, metrics = result.trajectory, result.metrics
     stopped = result.error if isinstance(result.error, KeyboardInterrupt) else None
     folder.interrupted = None
@@ -139,6 +181,14 @@ def write_outputs(result, scenario, obstacles: Sequence, out: RunFolder | Path, 
             folder.write_json("scenario.json", _jsonable(scenario))
             folder.write_json("events.json", _jsonable(traj.events))
             folder.write_json("metrics.json", _jsonable(metrics))
+        if folder.medium_error is None:
+            why = write_scene(folder, scenario, obstacles, traj)
+            if why:
+                metrics["scene_xml_error"] = why
+            if "csv" in export:
+                why = write_csv(folder, traj)
+                if why:
+                    metrics["csv_error"] = why
         if "plots" in pending:
             _write_plots(folder, traj, obstacles, metrics, scenario)
             pending.remove("plots")
@@ -148,7 +198,8 @@ def write_outputs(result, scenario, obstacles: Sequence, out: RunFolder | Path, 
             elif folder.medium_error is not None:
                 why = f"skipped: {folder.medium_error}"
             else:
-                why = _write_video(folder, traj, scenario, obstacles, metrics, supervisor)
+                why = _write_video(folder, traj, scenario, obstacles, metrics, supervisor,
+                                   progress)
             if why:
                 folder.not_written["video.mp4"] = why
                 metrics["video"] = {"error": why}
@@ -198,13 +249,14 @@ def _write_plots(folder: RunFolder, traj: Trajectory, obstacles, metrics, scenar
 
 
 def _write_video(folder: RunFolder, traj: Trajectory, scenario, obstacles, metrics,
-                 supervisor) -> str:
+                 supervisor, progress: bool = False) -> str:
     """Render video.mp4 (its encoder's temporary files inside the staging folder); returns
     why it was not written, or ''."""
+    t0 = time.perf_counter()
     with folder.tempdir() as tmp:
         try:
             frames = render_replay(traj, scenario, obstacles, tmp / "video.mp4",
-                                   metrics["controller"], supervisor)
+                                   metrics["controller"], supervisor, progress)
             os.replace(tmp / "video.mp4", folder.path / "video.mp4")
         except RenderError as exc:
             return str(exc)
@@ -214,5 +266,8 @@ def _write_video(folder: RunFolder, traj: Trajectory, scenario, obstacles, metri
         except Exception as exc:  # an encoder failure must not lose the run
             return f"{type(exc).__name__}: {exc}"
     folder.added("video.mp4")
-    metrics["video"] = {"path": "video.mp4", "frames": frames, "fps": scenario.render.fps}
+    seconds = time.perf_counter() - t0
+    metrics["video"] = {"path": "video.mp4", "frames": frames, "fps": scenario.render.fps,
+                        "render_time_s": seconds,
+                        "render_fps": frames / seconds if seconds > 0 else None}
     return ""
