@@ -171,8 +171,10 @@ def _run_into(folder: RunFolder, sim: Simulation, info: dict[str, Any], video: b
     if isinstance(result.error, ResumeRefused):  # nothing was written over the checkpoint
         folder.discard() if fresh else folder.release()
         raise result.error
+    # progress=True shows the render bar too; False leaves it to the CLI's output options
     result.files = write_outputs(result, sim.run_scenario, sim.obstacles, folder, video,
-                                 plots=plots, supervisor=sim.supervisor)
+                                 plots=plots, supervisor=sim.supervisor,
+                                 progress=True if progress else None)
     result.out_dir = folder.final
     result.manifest = folder.manifest
     result.not_written = dict(folder.not_written)
