@@ -2,21 +2,28 @@
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
+BASE   := $(VENV)/.installed-base
 STAMP  := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
 .PHONY: demo test test-slow test-all bench lint docs digests venv clean
 
-$(STAMP): pyproject.toml setup.py
+# what the package needs to run (make demo): no test, Ray, RL or NLP extras
+$(BASE): pyproject.toml setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,ray,rl]'
+	$(PY) -m pip install --quiet --upgrade pip 'setuptools>=77' wheel
+	$(PY) -m pip install --quiet -e .
+	touch $(BASE)
+
+# the test environment: every extra the suite exercises
+$(STAMP): $(BASE)
+	$(PY) -m pip install --quiet -e '.[dev,ray,rl,nlp]'
 	touch $(STAMP)
 
 venv: $(STAMP)
 
-demo: $(STAMP)
+demo: $(BASE)
 	$(VENV)/bin/mjformation run scenes/demo.yaml --out runs/demo
 	cp runs/demo/video.mp4 videos/demo.mp4
 	@echo "video: videos/demo.mp4   metrics: runs/demo/metrics.json"
@@ -46,4 +53,4 @@ digests: $(STAMP)
 	$(PY) bench/trajectory_digests.py --check tests/data/trajectory_digests.json
 
 clean:
-	rm -rf runs .pytest_cache
+	rm -rf runs results .pytest_cache

@@ -35,8 +35,12 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import casadi as ca
 import numpy as np
+
+try:  # the nlp extra (CasADi and IPOPT, ~280 MB): only this controller needs it
+    import casadi as ca
+except ImportError:
+    ca = None
 
 from mjformation.controllers.barriers import ObstacleTable
 from mjformation.controllers.base import Controller
@@ -111,6 +115,8 @@ class MpcNlpController(Controller):
     Params = MpcNlpParams
 
     def validate_params(self) -> None:
+        if ca is None:
+            raise ValueError("mpc_nlp needs CasADi: pip install 'mjformation[nlp]'")
         p = self.params
         p.validate()
         check_integer(p, 1, "max_iter")
