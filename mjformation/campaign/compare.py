@@ -21,7 +21,7 @@ import numpy as np
 
 from mjformation.campaign.grid import resolve_scenario
 from mjformation.campaign.spec import RunSpec
-from mjformation.campaign.tables import bar_charts, flatten, write_tables
+from mjformation.campaign.tables import bar_charts, flatten, format_cell, write_tables
 from mjformation.campaign.thesis_results import RANDOM_ROWS, THESIS, THESIS_TEXT_DRAWS
 from mjformation.metrics import STATUSES
 
@@ -115,8 +115,9 @@ AGGREGATED = ("time_s", "formation_error_mean", "formation_error_final", "distan
 
 def aggregate_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (trajectory, obstacles, row): the mean over its seeds (``n_seeds``, with
-    ``distance_std`` and ``energy_std``); time is the median; clearances the minimum;
-    contacts the maximum; status the worst over the seeds (``ok`` only if every seed's is)."""
+    ``distance_std``, ``energy_std`` and ``formation_error_mean_std``); time is the median;
+    clearances the minimum; contacts the maximum; status the worst over the seeds (``ok``
+    only if every seed's is)."""
 
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
@@ -141,7 +142,7 @@ def aggregate_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 agg[col] = max(vals)
             else:
                 agg[col] = float(np.mean(vals))
-        for col in ("distance", "energy"):
+        for col in ("distance", "energy", "formation_error_mean"):
             vals = [m.get(col) for m in members if m.get(col) is not None]
             agg[f"{col}_std"] = float(np.std(vals)) if len(vals) > 1 else 0.0
         out.append(agg)
@@ -186,7 +187,35 @@ THESIS_COLUMNS = ("trajectory", "obstacles", "row", "n_seeds", "status", "time_s
                   "min_obstacle_clearance", "note")
 
 
-def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list[Path]:
+# the columns ``compare`` prints (the files keep every column): fits 100 terminal columns
+TERMINAL_COLUMNS = (("trajectory", "trajectory", 13), ("obstacles", "obstacles", 13),
+                    ("row", "row", 8), ("status", "status", 15), ("time_s", "time s", 7),
+                    ("formation_error_mean", "form. err", 9), ("energy", "energy", 9),
+                    ("min_obstacle_clearance", "clearance", 9))
+
+LEGEND = """
+Legend:
+
+* `status`: the run's outcome (the worst over a row's seeds): ok, contact (an agent touched an
+  obstacle or another agent), stalled, solver-fallback (a step fell back from its solver),
+  failed.
+* `time_s`: wall time of the simulation (the median over the seeds), without the one-time
+  compilation of the numba QP kernel: each worker compiles it before its first timed run
+  (`kernel_warmup_s` in that run's record).
+* LQR rows exist only for obstacles `none`: LQR ignores obstacles, and the thesis ran it
+  without them.
+"""
+THESIS_LEGEND = LEGEND + """* `thesis_*`: the thesis' own stored result of the row;
+  `*_ratio`: ours / the thesis'.
+* `thesis_energy_z`: (thesis energy - our mean energy) / our seed-to-seed standard deviation:
+  how many of our standard deviations the thesis' single random draw is off (seeded rows only).
+* `within_tolerance`: both ratios (distance, energy) within 1 +- `tolerance`: 10 % for the rows
+  that were random in the thesis (LQR's random start, MPC's velocity noise), 5 % for CLF-CBF.
+"""
+
+
+def sorted_rows(records: list[dict[str, Any]], preset: str) -> list[dict[str, Any]]:
+    """The table rows of a compare: one per (trajectory, obstacles, row), in grid order."""
     rows = aggregate_seeds([flatten(r) for r in records])
     order = {(t, o, w): i for i, (t, o, w) in enumerate(
         (t, o, w) for t in TRAJECTORIES + ("helix_3d",) for o in OBSTACLE_SETS +
@@ -195,14 +224,45 @@ def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list
                                       1 << 30))
     if preset == "thesis":
         add_thesis_columns(rows)
+    return rows
+
+
+def terminal_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The compact table ``compare`` prints (at most 100 characters a line)."""
+    def cell(v: Any, width: int) -> str:
+        text = f"{v:.3g}" if isinstance(v, float) else format_cell(v)
+        return text if len(text) <= width else text[: width - 1] + "~"
+
+    lines = [" ".join(h.ljust(w) for _, h, w in TERMINAL_COLUMNS).rstrip()]
+    lines.append(" ".join("-" * w for _, _, w in TERMINAL_COLUMNS))
+    for r in rows:
+        lines.append(" ".join(cell(r.get(c), w).ljust(w) if i < 4 else
+                              cell(r.get(c), w).rjust(w)
+                              for i, (c, _, w) in enumerate(TERMINAL_COLUMNS)).rstrip())
+    return "\n".join(lines) + "\n"
+
+
+_CHARTS = (("time_s", "time [s]", "wall time per run (median over seeds, compilation excluded)"),
+           ("formation_error_mean", "mean formation error",
+            "mean formation (slot-tracking) error"),
+           ("distance", "units travelled",
+            "distance travelled (sum over steps of the team's step length)"),
+           ("energy", "energy", "control energy (sum over steps of the command norm)"))
+
+
+def write_compare(records: list[dict[str, Any]], out: Path, preset: str) -> list[Path]:
+    rows = sorted_rows(records, preset)
     cols = THESIS_COLUMNS if preset == "thesis" else TABLE_COLUMNS
-    files = write_tables(rows, out, cols, title=f"mjformation compare --preset {preset}")
+    files = write_tables(rows, out, cols, title=f"mjformation compare --preset {preset}",
+                         legend=THESIS_LEGEND if preset == "thesis" else LEGEND)
     for obs in OBSTACLE_SETS:
         sub = [r for r in rows if r.get("obstacles") == obs and r.get("status") != "failed"]
         if sub:
+            seeded = max(int(r.get("n_seeds") or 1) for r in sub)
+            spread = f"; mean ± std over {seeded} seeds" if seeded > 1 else ""
             files += bar_charts(sub, out, "trajectory", "row",
-                                [("time_s", "time [s]"),
-                                 ("formation_error_mean", "mean formation error"),
-                                 ("distance", "units travelled"), ("energy", "energy")],
-                                prefix=f"bars_{obs}")
+                                [(m, label) for m, label, _ in _CHARTS],
+                                prefix=f"bars_{obs}",
+                                titles={m: f"{t}, obstacles: {obs}{spread}"
+                                        for m, _, t in _CHARTS})
     return files

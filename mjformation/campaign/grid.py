@@ -190,12 +190,15 @@ def load_campaign(path: str | Path, sets: Sequence[str] = ()
     return raw, specs
 
 
-def validate_specs(specs: Sequence[RunSpec]) -> None:
-    """Load every spec's scenario with its overrides: bad input stops before any run."""
+def validate_specs(specs: Sequence[RunSpec]) -> list:
+    """Load every spec's scenario with its overrides: bad input stops before any run.
+    Returns the loaded scenarios (in spec order)."""
+    loaded = []
     for s in specs:
         ov = list(s.all_overrides())
         if s.controller:
             ov.append(f"controller={s.controller}")
         if s.plant:
             ov.append(f"sim.plant={s.plant}")
-        load_scenario(s.scenario, ov)
+        loaded.append(load_scenario(s.scenario, ov))
+    return loaded

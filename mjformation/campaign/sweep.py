@@ -15,12 +15,12 @@ from matplotlib.figure import Figure
 
 from mjformation.campaign.tables import flatten, lookup, save_figure, write_tables
 
-DEFAULT_METRIC = "hinf_index"
-
 
 def write_sweep(records: list[dict[str, Any]], grid: dict[str, list[Any]], metric: str,
-                out: Path, title: str = "") -> list[Path]:
-    """results.{csv,json,md} for the default metric, results_<metric>.* for another one (so a
+                out: Path, title: str = "", default: str = "hinf_index") -> list[Path]:
+    """results.{csv,json,md} for the sweep's default metric (``default``: hinf_index for
+    H-infinity, else formation_error.mean, see :mod:`.metric_names`), results_<metric>.* for
+    another one (so a
     ``--resume --metric`` pass over the same folder adds a table instead of replacing it),
     and the heat map / curves ``sweep_<metric>.png``. The shape error (centroids removed) is
     the formation column: with a drift-driven group motion the slot-tracking error measures
@@ -33,7 +33,7 @@ def write_sweep(records: list[dict[str, Any]], grid: dict[str, list[Any]], metri
     keys = list(grid)
     cols = keys + ["status", metric, "shape_error_mean", "min_obstacle_clearance",
                    "contacts_agent_obstacle"]
-    stem = "results" if metric == DEFAULT_METRIC else f"results_{metric.replace('.', '_')}"
+    stem = "results" if metric == default else f"results_{metric.replace('.', '_')}"
     files = write_tables(rows, out, cols, title=title or f"sweep of {metric}", stem=stem)
     files += plot_sweep(rows, grid, metric, out)
     return files

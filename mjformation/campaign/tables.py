@@ -81,6 +81,9 @@ def _fmt(v: Any) -> str:
     return " ".join(str(v).split()).replace("|", "\\|")
 
 
+format_cell = _fmt  # one table cell as text
+
+
 def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
@@ -89,8 +92,8 @@ def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> st
 
 
 def write_tables(rows: Sequence[dict[str, Any]], out: Path, columns: Sequence[str],
-                 title: str = "", stem: str = "results") -> list[Path]:
-    """<stem>.csv (all columns), <stem>.json, <stem>.md (``columns``)."""
+                 title: str = "", stem: str = "results", legend: str = "") -> list[Path]:
+    """<stem>.csv (all columns), <stem>.json, <stem>.md (``columns``, then ``legend``)."""
     make_dir(out)
     all_cols: list[str] = []
     for r in rows:
@@ -104,15 +107,17 @@ def write_tables(rows: Sequence[dict[str, Any]], out: Path, columns: Sequence[st
         w.writerow({k: r.get(k) for k in all_cols})
     write_text(out / f"{stem}.csv", buf.getvalue())
     write_text(out / f"{stem}.json", json.dumps(list(rows), indent=1, default=str))
-    md = (f"# {title}\n\n" if title else "") + markdown_table(rows, columns)
+    md = (f"# {title}\n\n" if title else "") + markdown_table(rows, columns) + legend
     write_text(out / f"{stem}.md", md)
     return [out / f"{stem}.csv", out / f"{stem}.json", out / f"{stem}.md"]
 
 
 def bar_charts(rows: Sequence[dict[str, Any]], out: Path, group: str, series: str,
-               metrics: Sequence[tuple[str, str]], prefix: str = "bars") -> list[Path]:
+               metrics: Sequence[tuple[str, str]], prefix: str = "bars",
+               titles: dict[str, str] | None = None) -> list[Path]:
     """One PNG per metric: bars of ``metric`` per ``group`` value, one bar per ``series`` value
-    (the thesis' Figures 4.13-4.16 are group = trajectory, series = controller)."""
+    (the thesis' Figures 4.13-4.16 are group = trajectory, series = controller), titled
+    ``titles[metric]``; a row's ``<metric>_std`` (its seeds' spread) is drawn as an error bar."""
     groups = list(dict.fromkeys(str(r.get(group)) for r in rows))
     names = list(dict.fromkeys(str(r.get(series)) for r in rows))
     files = []
@@ -121,16 +126,18 @@ def bar_charts(rows: Sequence[dict[str, Any]], out: Path, group: str, series: st
         fig = Figure(figsize=(7, 3.6))
         ax = fig.subplots()
         for j, s in enumerate(names):
-            vals = []
+            vals, errs = [], []
             for g in groups:
-                hit = [r.get(metric) for r in rows if str(r.get(group)) == g
-                       and str(r.get(series)) == s]
-                v = hit[0] if hit else None
+                hit = [r for r in rows if str(r.get(group)) == g and str(r.get(series)) == s]
+                v = hit[0].get(metric) if hit else None
+                e = hit[0].get(f"{metric}_std") if hit else None
                 vals.append(np.nan if v is None else float(v))
+                errs.append(0.0 if e is None else float(e))
             ax.bar(np.arange(len(groups)) + (j - (len(names) - 1) / 2) * width, vals, width,
-                   label=s)
+                   label=s, yerr=errs if any(errs) else None, capsize=3)
         ax.set_xticks(np.arange(len(groups)), groups)
         ax.set_ylabel(label)
+        ax.set_title((titles or {}).get(metric, label), fontsize=9)
         ax.legend(fontsize=8)
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()

@@ -13,23 +13,48 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mjformation.api import run
 from mjformation.campaign.spec import RunSpec
 from mjformation.campaign.store import versions
 from mjformation.core.errors import PhysicsError
+from mjformation.qp.active_set import ActiveSetQp
 from mjformation.scenario.load import load_scenario
 
 # Metrics that measure the machine, not the run: left out of determinism comparisons.
 TIMING_KEYS = ("controller_time", "wall_time_s", "real_time_factor")
 
 
+_WARM: dict[str, float] = {}
+
+
+def warm_up_kernels() -> float:
+    """Compile (or load from numba's cache) the active-set QP kernel once per process, before
+    any timed run, so that no run's ``time_s`` carries the one-time compilation. Returns the
+    seconds it took the first time in this process, 0 after (a tiny 1-variable QP: no result
+    depends on it)."""
+    if "active_set" in _WARM:
+        return 0.0
+    t0 = time.perf_counter()
+    one = np.ones(1)
+    qp = ActiveSetQp(np.zeros(1, np.int64), np.zeros(1, np.int64), (1, 1), 0, one, one)
+    qp.solve(one, one, -one, one, np.zeros(1))
+    _WARM["active_set"] = time.perf_counter() - t0
+    return _WARM["active_set"]
+
+
 def execute_spec(spec_dict: dict[str, Any], run_dir: str | None = None) -> dict[str, Any]:
-    """Run one spec; return {key, spec, status ok|failed, metrics, error, ...}."""
+    """Run one spec; return {key, spec, status ok|failed, metrics, error, ...}. The first run
+    of a worker first warms the compiled kernels up (``kernel_warmup_s`` in its record)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    warmup = warm_up_kernels()
 
     spec = RunSpec.from_dict(spec_dict)
     record: dict[str, Any] = {"key": spec.key, "spec": spec.to_dict(), "versions": versions(),
                               "started_at": time.time()}
+    if warmup:
+        record["kernel_warmup_s"] = warmup
     t0 = time.perf_counter()
     try:
         overrides = spec.all_overrides()

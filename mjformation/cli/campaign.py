@@ -17,6 +17,8 @@ from mjformation.campaign.compare import (
     ROWS,
     TRAJECTORIES,
     compare_specs,
+    sorted_rows,
+    terminal_table,
     write_compare,
 )
 from mjformation.campaign.executors import EXECUTORS, check_executor_args
@@ -28,8 +30,9 @@ from mjformation.campaign.grid import (
     resolve_scenario,
     validate_specs,
 )
+from mjformation.campaign.metric_names import check_metric, default_metric
 from mjformation.campaign.runner import run_campaign
-from mjformation.campaign.sweep import DEFAULT_METRIC, write_sweep
+from mjformation.campaign.sweep import write_sweep
 from mjformation.campaign.tables import flatten, lookup, write_tables
 from mjformation.controllers.safety import FILTERS
 from mjformation.core.errors import ScenarioError
@@ -93,8 +96,9 @@ def add_sweep(sub) -> None:
     p.add_argument("file", help="scenario file or built-in name")
     p.add_argument("--grid", action="append", required=True, metavar="KEY=V1,V2,...",
                    help="one axis of the grid (repeatable)")
-    p.add_argument("--metric", default=DEFAULT_METRIC,
-                   help="metric (dotted path in metrics.json)")
+    p.add_argument("--metric", help="metric, a dotted path in metrics.json, checked before "
+                   "any run (default: hinf_index for hinf, else formation_error.mean; "
+                   "shape_error.mean for a drift-driven group)")
     p.add_argument("--controller")
     p.add_argument("--plant", choices=("linear", "mujoco"))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -148,12 +152,6 @@ def _check(args) -> None:
     check_executor_args(args.executor, args.workers, args.address)
 
 
-def _print_results(out: Path) -> None:
-    md = out / "results.md"
-    if md.is_file() and not md.is_symlink():
-        print(md.read_text())
-
-
 def cmd_compare(args) -> int:
     _check(args)
     if args.seeds < 1:
@@ -165,8 +163,14 @@ def cmd_compare(args) -> int:
     result = _run(specs, out, args, args.seed or 0)
     files = write_compare(result.records, out, args.preset) if result.records else []
     add_owned_files(out, files)
-    _print_results(out)
+    if result.records:  # the compact table; results.md has every column and a legend
+        print(terminal_table(sorted_rows(result.records, args.preset)))
     return _report(result, out, files)
+
+
+def _filtered(sc) -> bool:
+    """Whether a safety filter wraps the scenario's controller (then safety_filter.* exists)."""
+    return sc.safety is not None and getattr(sc.safety, "filter", "none") != "none"
 
 
 def cmd_sweep(args) -> int:
@@ -174,12 +178,19 @@ def cmd_sweep(args) -> int:
     grid = parse_grid_args(args.grid)
     scenario = resolve_scenario(args.file)
     specs = grid_specs(scenario, grid, [args.controller], [args.plant], _overrides(args))
-    validate_specs(specs)
+    runs = [(sc.controller, _filtered(sc)) for sc in validate_specs(specs)]
+    default = default_metric(c for c, _ in runs)
+    args.metric = args.metric or default
+    check_metric(args.metric, runs)  # before any run: the files are named after it
     out = Path(args.out or f"results/sweep-{name_from_stem(Path(scenario).stem)}")
     result = _run(specs, out, args, args.seed or 0)
-    files = write_sweep(result.records, grid, args.metric, out) if result.records else []
+    files = (write_sweep(result.records, grid, args.metric, out, default=default)
+             if result.records else [])
     add_owned_files(out, files)
-    _print_results(out)
+    md = out / ("results.md" if args.metric == default else
+                f"results_{args.metric.replace('.', '_')}.md")
+    if md.is_file() and not md.is_symlink():
+        print(md.read_text())
     code = _report(result, out, files)
 
     ok = [r for r in result.records if r.get("status") == "ok"]
