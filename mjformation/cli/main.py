@@ -380,26 +380,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = getattr(args, "debug", False)
     try:
         return COMMANDS[args.command](args)
-    except ScenarioError as exc:
-        if debug:
-            raise
-        print(f"mjformation: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except RenderError as exc:
-        if debug:
-            raise
-        print(f"mjformation: render error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except OutputError as exc:  # the output location, checked before any work; --resume
-        if debug:
-            raise
-        print(f"mjformation: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except MjformationError as exc:
         if debug:
             raise
-        print(f"mjformation: error: {exc}", file=sys.stderr)
-        return EXIT_RUN_FAILED
+        # bad input, no GL, an unusable output location (all before any work): exit 2;
+        # anything else mid-run: exit 1
+        what = "render error" if isinstance(exc, RenderError) else "error"
+        before_work = isinstance(exc, (ScenarioError, RenderError, OutputError))
+        print(f"mjformation: {what}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT if before_work else EXIT_RUN_FAILED
     except KeyboardInterrupt as exc:
         print(f"mjformation: interrupted ({signal_name(exc)})", file=sys.stderr)
         return exit_code(exc)

@@ -244,3 +244,13 @@ class PairPattern:
         diff = positions[iu] - positions[ju]
         near = np.sqrt(einsum("md,md->m", diff, diff)) - extent <= range_
         return bool(np.all(self._held[iu[near], ju[near]]))
+
+
+def pair_normals(rd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(dist (M,), n (M, d)) of pair differences rd = p_i - p_j (M, d): |rd| and rd / |rd|,
+    the unit separating direction (e_x for coincident agents, where it is undefined)."""
+    dist = np.sqrt(einsum("md,md->m", rd, rd))
+    n = rd / np.maximum(dist, 1e-12)[:, None]
+    if dist.min() <= 1e-12:
+        n[dist <= 1e-12] = np.eye(rd.shape[1])[0]
+    return dist, n

@@ -8,7 +8,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from mjformation.controllers.barriers import ObstacleTable, PairPattern, gather_slots, select_slots
+from mjformation.controllers.barriers import (
+    ObstacleTable,
+    PairPattern,
+    gather_slots,
+    pair_normals,
+    select_slots,
+)
 from mjformation.controllers.clf_cbf.params import ClfCbfParams
 from mjformation.core.numeric import einsum
 from mjformation.core.types import AgentModel, RefSample
@@ -306,10 +312,7 @@ class ClfCbfLayout:
             else:
                 dpv = pv[self.pairs.I[:M]] - pv[self.pairs.J[:M]]
             rd, vd = dpv[:, :d], dpv[:, d:]
-            dist = np.sqrt(einsum("md,md->m", rd, rd))
-            n = rd / np.maximum(dist, 1e-12)[:, None]
-            if dist.min() <= 1e-12:
-                n[dist <= 1e-12] = np.eye(d)[0]
+            dist, n = pair_normals(rd)
             H = dist - self.c_pair
             nv = einsum("md,md->m", n, vd)
             lo = self._l_pair

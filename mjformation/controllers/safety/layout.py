@@ -14,7 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from mjformation.controllers.barriers import ObstacleTable, PairPattern, gather_slots, select_slots
+from mjformation.controllers.barriers import (
+    ObstacleTable,
+    PairPattern,
+    gather_slots,
+    pair_normals,
+    select_slots,
+)
 from mjformation.controllers.safety.params import SafetyFilterParams
 from mjformation.core.numeric import einsum
 from mjformation.core.types import AgentModel
@@ -277,10 +283,7 @@ class FilterLayout:
             else:
                 dpv = self._D @ np.concatenate((p, v), axis=1)
                 rd, vd = dpv[:, :d], dpv[:, d:]
-            dist = np.sqrt(einsum("md,md->m", rd, rd))
-            n = rd / np.maximum(dist, 1e-12)[:, None]
-            if dist.min() <= 1e-12:
-                n[dist <= 1e-12] = np.eye(d)[0]
+            dist, n = pair_normals(rd)
             H = dist - self.c_pair
             lo = self._l_pair
             if self.single:
