@@ -24,7 +24,7 @@ $(STAMP): $(BASE)
 venv: $(STAMP)
 
 demo: $(BASE)
-	$(VENV)/bin/mjformation run scenes/demo.yaml --out runs/demo
+	$(VENV)/bin/mjformation run scenes/demo.yaml --out runs/demo --overwrite
 	cp runs/demo/video.mp4 videos/demo.mp4
 	@echo "video: videos/demo.mp4   metrics: runs/demo/metrics.json"
 
