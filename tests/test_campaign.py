@@ -249,3 +249,11 @@ def test_compare_prints_a_compact_table_and_explains_the_files(tmp_path, capsys)
              "status": "solver-fallback", "time_s": 123456.789, "formation_error_mean": 1e-9,
              "energy": -12345678.9, "min_obstacle_clearance": None}]
     assert max(len(line) for line in terminal_table(wide).splitlines()) <= 100
+
+
+def test_sweep_plot_labels_carry_the_metric_unit():
+    from mjformation.campaign.sweep import metric_label
+
+    assert metric_label("formation_error.mean") == "formation_error.mean [units]"
+    assert metric_label("hinf_index") == "hinf_index [dimensionless]"
+    assert metric_label("solver.relaxed") == "solver.relaxed"

@@ -39,9 +39,23 @@ def write_sweep(records: list[dict[str, Any]], grid: dict[str, list[Any]], metri
     return files
 
 
+#: units of the metrics a sweep plots most (metrics.json's own definitions, docs/scenario.md)
+METRIC_UNITS = {"formation_error": "units", "shape_error": "units", "distance": "units",
+                "min_obstacle_clearance": "units", "min_agent_distance": "units",
+                "energy": "input units x steps", "hinf_index": "dimensionless",
+                "rho_min": "dimensionless", "time_s": "s", "wall_time_s": "s"}
+
+
+def metric_label(metric: str) -> str:
+    """``metric [unit]`` where the unit is known, else the metric's name."""
+    unit = METRIC_UNITS.get(metric.split(".")[0])
+    return f"{metric} [{unit}]" if unit else metric
+
+
 def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metric: str,
                out: Path) -> list[Path]:
     keys = list(grid)
+    label = metric_label(metric)
 
     def value(**coords):
         for r in rows:
@@ -64,11 +78,13 @@ def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metri
         for i in range(Z.shape[0]):
             for j in range(Z.shape[1]):
                 ax.text(j, i, f"{Z[i, j]:.3g}", ha="center", va="center", color="w", fontsize=8)
-        fig.colorbar(im, ax=ax, label=metric)
+        fig.colorbar(im, ax=ax, label=label)
+        ax.set_title(f"{label} per ({a}, {b})", fontsize=9)
         for i, vb in enumerate(grid[b]):
             ax2.plot([float(v) for v in grid[a]], Z[i], "o-", label=f"{b}={vb}")
         ax2.set_xlabel(a)
-        ax2.set_ylabel(metric)
+        ax2.set_ylabel(label)
+        ax2.set_title(f"{label} against {a}, one curve per {b}", fontsize=9)
         ax2.legend(fontsize=8)
         ax2.grid(alpha=0.3)
     else:
@@ -86,7 +102,8 @@ def plot_sweep(rows: Sequence[dict[str, Any]], grid: dict[str, list[Any]], metri
                 xs = list(range(len(grid[a])))
             ax2.plot(xs, ys, "o-", label=lab)
         ax2.set_xlabel(a)
-        ax2.set_ylabel(metric)
+        ax2.set_ylabel(label)
+        ax2.set_title(f"sweep: {label} against {a}", fontsize=9)
         ax2.legend(fontsize=8)
         ax2.grid(alpha=0.3)
     fig.tight_layout()
