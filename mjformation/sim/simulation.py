@@ -129,7 +129,7 @@ class Simulation:
         self._moving = any(np.any(ob.velocity) for ob in self.obstacles)
         self.model = agent_model(sc.agents, self.dt)
         self.safety: CbfSafetyFilter | None = None
-        if getattr(sc, "safety", None) is not None:
+        if sc.safety is not None:
             self.safety = CbfSafetyFilter(self.model, self.obstacles, sc.safety)
             if ctrl.command_kind != self.safety.kind:
                 raise ScenarioError(f"the safety filter takes {self.safety.kind} commands, "
