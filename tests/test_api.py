@@ -191,12 +191,28 @@ def test_register_controller_checks_the_class():
     with pytest.raises(TypeError, match="default"):
         mjf.register_controller(NeedsValue)
 
+    @dataclass(frozen=True)
+    class Q:
+        x: float = 1.0
+
     class Shadow(NoName):
         name = "mpc"
-        Params = P
+        Params = Q
 
-    with pytest.raises((ValueError, TypeError)):
+    with pytest.raises(ValueError, match="built-in"):
         mjf.register_controller(Shadow)
+
+    class Taken(NoName):
+        name = "taken_once"
+        Params = Q
+
+    class TakenAgain(Taken):
+        pass
+
+    mjf.register_controller(Taken)
+    mjf.register_controller(Taken)  # the same class again is harmless
+    with pytest.raises(ValueError, match="already registered"):
+        mjf.register_controller(TakenAgain)
 
 
 def test_describe_prints_every_parameter_with_unit_and_meaning(capsys):
