@@ -11,7 +11,7 @@ import dataclasses
 import sys
 import typing
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 from mjformation.controllers.registry import (
     BUILTIN,
@@ -124,9 +124,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _main() -> Any:  # pragma: no cover - module entry point
-    return sys.exit(main())
-
-
 if __name__ == "__main__":
-    _main()
+    sys.exit(main())
